@@ -1,0 +1,323 @@
+//! Configuration: the embedded `config/default.toml`, then an optional file, then `NOIR_*`
+//! environment variables. Every error names the key, where the bad value came from, and why.
+
+use std::net::IpAddr;
+use std::path::{Path, PathBuf};
+
+use figment::Figment;
+use figment::providers::{Format, Toml};
+use serde::Deserialize;
+use thiserror::Error;
+
+/// The embedded default, compiled into the binary.
+pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub clock: ClockConfig,
+    pub log: LogConfig,
+}
+
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ServerConfig {
+    pub bind: IpAddr,
+    /// 0 picks a free port (tests do this).
+    pub port: u16,
+    pub static_dir: PathBuf,
+    pub allowed_origins: Vec<String>,
+    pub experimenter_token: String,
+}
+
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ClockConfig {
+    pub ping_interval_ms: u32,
+}
+
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LogConfig {
+    pub filter: String,
+}
+
+/// A configuration problem, printed as one line.
+#[derive(Debug, Error, Clone, PartialEq, Eq)]
+pub enum ConfigError {
+    #[error("config file {path}: {problem}")]
+    File { path: PathBuf, problem: String },
+    #[error("config key `{key}`{source_desc}: {problem}")]
+    Key {
+        key: String,
+        source_desc: String,
+        problem: String,
+    },
+}
+
+/// Minimum length of a configured experimenter token: anything shorter is guessable.
+pub const MIN_TOKEN_CHARS: usize = 16;
+
+impl Config {
+    /// The embedded default alone.
+    pub fn embedded() -> Result<Self, ConfigError> {
+        Self::load(None, std::iter::empty())
+    }
+
+    /// Default, then `file` if given, then `env` pairs whose names start with `NOIR_`.
+    /// `env` is passed in (not read here) so tests can supply it.
+    pub fn load(
+        file: Option<&Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ConfigError> {
+        let mut figment = Figment::from(Toml::string(DEFAULT_TOML));
+        if let Some(path) = file {
+            // figment skips missing files silently; a file the user named must exist.
+            let text = std::fs::read_to_string(path).map_err(|e| ConfigError::File {
+                path: path.to_owned(),
+                problem: e.to_string(),
+            })?;
+            // Parse it ourselves first so a syntax error names the file, line and column.
+            if let Err(e) = text.parse::<toml::Table>() {
+                return Err(ConfigError::File {
+                    path: path.to_owned(),
+                    problem: e.to_string().replace('\n', " "),
+                });
+            }
+            figment = figment.merge(Toml::file_exact(path));
+        }
+        for (name, value) in env {
+            let Some(rest) = name.strip_prefix(ENV_PREFIX) else {
+                continue;
+            };
+            let key = rest.to_ascii_lowercase().replace("__", ".");
+            figment = figment.merge(EnvVar { name, key, value });
+        }
+        let config: Config = figment.extract().map_err(key_error)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Load from the process environment (the binary's path).
+    pub fn from_process(file: Option<&Path>) -> Result<Self, ConfigError> {
+        Self::load(file, std::env::vars())
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, problem: String| ConfigError::Key {
+            key: key.to_owned(),
+            source_desc: String::new(),
+            problem,
+        };
+        let token = &self.server.experimenter_token;
+        if !token.is_empty() && token.chars().count() < MIN_TOKEN_CHARS {
+            return Err(bad(
+                "server.experimenter_token",
+                format!("must be empty (random) or at least {MIN_TOKEN_CHARS} characters"),
+            ));
+        }
+        if token.chars().any(|c| !c.is_ascii_graphic()) {
+            return Err(bad(
+                "server.experimenter_token",
+                "may hold only printable ASCII without spaces".into(),
+            ));
+        }
+        for (i, origin) in self.server.allowed_origins.iter().enumerate() {
+            if let Err(problem) = check_origin(origin) {
+                return Err(bad(&format!("server.allowed_origins[{i}]"), problem));
+            }
+        }
+        if !(100..=60_000).contains(&self.clock.ping_interval_ms) {
+            return Err(bad(
+                "clock.ping_interval_ms",
+                format!("{} is outside 100..=60000", self.clock.ping_interval_ms),
+            ));
+        }
+        if let Err(e) = tracing_subscriber::EnvFilter::try_new(&self.log.filter) {
+            return Err(bad("log.filter", e.to_string()));
+        }
+        Ok(())
+    }
+}
+
+const ENV_PREFIX: &str = "NOIR_";
+
+/// One `NOIR_SECTION__KEY=value` variable as a figment provider, so an error about its value
+/// names the variable. (figment's own `Env` reads the process environment; tests pass pairs.)
+struct EnvVar {
+    name: String,
+    key: String,
+    value: String,
+}
+
+impl figment::Provider for EnvVar {
+    fn metadata(&self) -> figment::Metadata {
+        figment::Metadata::named(format!("environment variable {}", self.name))
+    }
+
+    fn data(
+        &self,
+    ) -> Result<figment::value::Map<figment::Profile, figment::value::Dict>, figment::Error> {
+        let value = env_value(&self.value);
+        let dict = figment::util::nest(&self.key, value)
+            .into_dict()
+            .unwrap_or_default();
+        Ok(figment::Profile::Default.collect(dict))
+    }
+}
+
+/// Environment values are TOML values when they parse as one (`9000`, `true`, `["a"]`),
+/// otherwise plain strings (`127.0.0.1`, `static`).
+fn env_value(value: &str) -> figment::value::Value {
+    let parsed = format!("v = {value}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"));
+    parsed
+        .and_then(|v| figment::value::Value::serialize(v).ok())
+        .unwrap_or_else(|| value.into())
+}
+
+/// An origin is `scheme://host[:port]`, nothing after.
+fn check_origin(origin: &str) -> Result<(), String> {
+    let Some((scheme, rest)) = origin.split_once("://") else {
+        return Err(format!(
+            "{origin:?} is not an origin like \"http://host:port\""
+        ));
+    };
+    if scheme != "http" && scheme != "https" {
+        return Err(format!("{origin:?}: scheme must be http or https"));
+    }
+    if rest.is_empty() || rest.contains('/') {
+        return Err(format!(
+            "{origin:?}: an origin has a host and an optional port, no path"
+        ));
+    }
+    Ok(())
+}
+
+fn key_error(e: figment::Error) -> ConfigError {
+    let key = if e.path.is_empty() {
+        "(top level)".to_owned()
+    } else {
+        e.path.join(".")
+    };
+    let source_desc = match &e.metadata {
+        Some(meta) => match &meta.source {
+            Some(figment::Source::File(path)) => format!(" (in {})", path.display()),
+            _ => format!(" (from {})", meta.name),
+        },
+        None => String::new(),
+    };
+    ConfigError::Key {
+        key,
+        source_desc,
+        problem: e.kind.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
+        pairs
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
+            .collect()
+    }
+
+    #[test]
+    fn embedded_default_is_valid_and_loopback() {
+        let c = Config::embedded().unwrap();
+        assert!(c.server.bind.is_loopback());
+        assert_eq!(c.server.port, 8080);
+        assert!(c.server.experimenter_token.is_empty());
+    }
+
+    #[test]
+    fn env_overrides_file_overrides_default() {
+        let dir = std::env::temp_dir().join(format!("noir-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("a.toml");
+        std::fs::write(&file, "[server]\nport = 9001\nbind = \"0.0.0.0\"\n").unwrap();
+        let c = Config::load(
+            Some(&file),
+            env(&[("NOIR_SERVER__PORT", "9002"), ("HOME", "/x")]),
+        )
+        .unwrap();
+        assert_eq!(c.server.port, 9002);
+        assert_eq!(c.server.bind.to_string(), "0.0.0.0");
+        let c = Config::load(
+            None,
+            env(&[("NOIR_SERVER__ALLOWED_ORIGINS", "[\"http://a:1\"]")]),
+        )
+        .unwrap();
+        assert_eq!(c.server.allowed_origins, vec!["http://a:1".to_owned()]);
+    }
+
+    #[test]
+    fn bad_env_value_names_key_and_variable() {
+        let e = Config::load(None, env(&[("NOIR_SERVER__PORT", "eighty")])).unwrap_err();
+        let line = e.to_string();
+        assert!(line.contains("`server.port`"), "{line}");
+        assert!(line.contains("NOIR_SERVER__PORT"), "{line}");
+        assert!(!line.contains('\n'), "{line}");
+    }
+
+    #[test]
+    fn unknown_key_in_file_names_key_and_file() {
+        let dir = std::env::temp_dir().join(format!("noir-config-u-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("b.toml");
+        std::fs::write(&file, "[server]\nprot = 1\n").unwrap();
+        let line = Config::load(Some(&file), env(&[])).unwrap_err().to_string();
+        assert!(line.contains("prot"), "{line}");
+        assert!(line.contains("b.toml"), "{line}");
+    }
+
+    #[test]
+    fn syntax_error_names_file_and_line() {
+        let dir = std::env::temp_dir().join(format!("noir-config-s-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("c.toml");
+        std::fs::write(&file, "[server]\nport = = 3\n").unwrap();
+        let line = Config::load(Some(&file), env(&[])).unwrap_err().to_string();
+        assert!(line.contains("c.toml") && line.contains("line 2"), "{line}");
+    }
+
+    #[test]
+    fn semantic_checks() {
+        let short = Config::load(None, env(&[("NOIR_SERVER__EXPERIMENTER_TOKEN", "abc")]));
+        assert!(
+            short
+                .unwrap_err()
+                .to_string()
+                .contains("server.experimenter_token")
+        );
+        let origin = Config::load(
+            None,
+            env(&[("NOIR_SERVER__ALLOWED_ORIGINS", "[\"http://a/b\"]")]),
+        );
+        assert!(
+            origin
+                .unwrap_err()
+                .to_string()
+                .contains("server.allowed_origins[0]")
+        );
+        let ping = Config::load(None, env(&[("NOIR_CLOCK__PING_INTERVAL_MS", "5")]));
+        assert!(
+            ping.unwrap_err()
+                .to_string()
+                .contains("clock.ping_interval_ms")
+        );
+        let missing = Config::load(Some(Path::new("/nonexistent/noir.toml")), env(&[]));
+        assert!(
+            missing
+                .unwrap_err()
+                .to_string()
+                .contains("/nonexistent/noir.toml")
+        );
+    }
+}

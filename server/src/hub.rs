@@ -1,0 +1,416 @@
+//! The hub: every client the server knows, the one clock, and the fan-out to them.
+//!
+//! Connections register here and get an outbox; the hub keeps each client's dashboard row and
+//! tells experimenter connections when rows change (a version counter on a `watch`, so a slow
+//! dashboard skips intermediate states instead of queueing them). Log lines for the dashboard go
+//! out on a `broadcast`; a dashboard that lags is told how many lines it missed.
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::time::Instant;
+
+use noir_protocol::clock::ClockEstimate;
+use noir_protocol::{
+    ClientId, ClientSummary, ConnectionState, FrameStats, LogLevel, RendererInfo, Role,
+    ServerMessage,
+};
+use tokio::sync::{broadcast, mpsc, watch};
+
+/// Disconnected clients kept on the dashboard.
+const MAX_DISCONNECTED_ROWS: usize = 32;
+/// Outbox depth per connection. A participant whose outbox is full loses broadcast messages (and
+/// a warning says so) rather than stall everyone else.
+pub const OUTBOX_DEPTH: usize = 256;
+const LOG_DEPTH: usize = 512;
+
+/// The server's one monotonic clock. Every `t_server_us` comes from here.
+#[derive(Debug, Clone, Copy)]
+pub struct ServerClock {
+    start: Instant,
+}
+
+impl ServerClock {
+    pub fn new() -> Self {
+        Self {
+            start: Instant::now(),
+        }
+    }
+
+    /// µs since server start.
+    pub fn now_us(&self) -> i64 {
+        i64::try_from(self.start.elapsed().as_micros()).unwrap_or(i64::MAX)
+    }
+}
+
+impl Default for ServerClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// What a connection's writer sends.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outgoing {
+    Message(ServerMessage),
+    /// The connection joined with this role (experimenters then get the dashboard feed).
+    Joined(Role),
+    /// Send a close frame with this code and reason, then stop.
+    Close {
+        code: u16,
+        reason: String,
+    },
+}
+
+/// One dashboard log line.
+#[derive(Debug, Clone)]
+pub struct LogLine {
+    pub level: LogLevel,
+    pub text: String,
+}
+
+#[derive(Debug)]
+struct Entry {
+    summary: ClientSummary,
+    /// `None` once disconnected.
+    outbox: Option<mpsc::Sender<Outgoing>>,
+    disconnected_at_us: i64,
+}
+
+#[derive(Debug, Default)]
+struct Inner {
+    clients: BTreeMap<ClientId, Entry>,
+    /// The latest participant status, shown to participants that join later.
+    status: Option<(u32, String)>,
+    status_seq: u32,
+}
+
+/// Shared state of all connections.
+#[derive(Debug)]
+pub struct Hub {
+    clock: ServerClock,
+    run_id: String,
+    experimenter_token: String,
+    ping_interval_ms: u32,
+    next_id: AtomicU64,
+    inner: Mutex<Inner>,
+    dashboard_version: watch::Sender<u64>,
+    log_tx: broadcast::Sender<LogLine>,
+    shutdown: watch::Sender<bool>,
+    active_connections: AtomicUsize,
+}
+
+impl Hub {
+    pub fn new(experimenter_token: String, ping_interval_ms: u32, run_id: String) -> Self {
+        Self {
+            clock: ServerClock::new(),
+            run_id,
+            experimenter_token,
+            ping_interval_ms,
+            next_id: AtomicU64::new(1),
+            inner: Mutex::new(Inner::default()),
+            dashboard_version: watch::Sender::new(0),
+            log_tx: broadcast::Sender::new(LOG_DEPTH),
+            shutdown: watch::Sender::new(false),
+            active_connections: AtomicUsize::new(0),
+        }
+    }
+
+    pub fn now_us(&self) -> i64 {
+        self.clock.now_us()
+    }
+
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    pub fn ping_interval_ms(&self) -> u32 {
+        self.ping_interval_ms
+    }
+
+    /// Constant-time comparison, so response timing does not leak the token prefix.
+    pub fn token_matches(&self, candidate: &str) -> bool {
+        let (a, b) = (self.experimenter_token.as_bytes(), candidate.as_bytes());
+        a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        // A panic while holding this lock cannot leave the map half-updated in a way that
+        // matters more than losing the whole dashboard, so recover the guard.
+        self.inner
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn changed(&self) {
+        self.dashboard_version.send_modify(|v| *v += 1);
+    }
+
+    /// Send one line to every dashboard log pane, and to the server log.
+    pub fn log(&self, level: LogLevel, text: String) {
+        match level {
+            LogLevel::Info => tracing::info!("{text}"),
+            LogLevel::Warn => tracing::warn!("{text}"),
+            LogLevel::Error => tracing::error!("{text}"),
+        }
+        // No receivers (no dashboard open) is fine.
+        let _ = self.log_tx.send(LogLine { level, text });
+    }
+
+    /// Register a joined connection. Returns its id and the status it should show first.
+    pub fn join(
+        &self,
+        role: Role,
+        client_name: String,
+        outbox: mpsc::Sender<Outgoing>,
+    ) -> (ClientId, Option<(u32, String)>) {
+        let client_id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let now_us = self.now_us();
+        let summary = ClientSummary {
+            client_id,
+            role,
+            client_name,
+            state: ConnectionState::Connected,
+            connected_at_us: now_us,
+            last_seen_us: now_us,
+            clock: None,
+            renderer: None,
+            frames: None,
+            hidden: false,
+        };
+        let status = {
+            let mut inner = self.lock();
+            inner.clients.insert(
+                client_id,
+                Entry {
+                    summary,
+                    outbox: Some(outbox),
+                    disconnected_at_us: 0,
+                },
+            );
+            inner.status.clone()
+        };
+        self.changed();
+        (client_id, status)
+    }
+
+    /// Mark a connection gone; its row stays (disconnected) until pruned.
+    pub fn leave(&self, client_id: ClientId) {
+        let now_us = self.now_us();
+        {
+            let mut inner = self.lock();
+            if let Some(e) = inner.clients.get_mut(&client_id) {
+                e.summary.state = ConnectionState::Disconnected;
+                e.outbox = None;
+                e.disconnected_at_us = now_us;
+            }
+            let mut gone: Vec<(i64, ClientId)> = inner
+                .clients
+                .values()
+                .filter(|e| e.outbox.is_none())
+                .map(|e| (e.disconnected_at_us, e.summary.client_id))
+                .collect();
+            if gone.len() > MAX_DISCONNECTED_ROWS {
+                gone.sort_unstable();
+                for (_, id) in &gone[..gone.len() - MAX_DISCONNECTED_ROWS] {
+                    inner.clients.remove(id);
+                }
+            }
+        }
+        self.changed();
+    }
+
+    /// Note that a frame arrived from this client (no dashboard push: rows carry it next time).
+    pub fn seen(&self, client_id: ClientId) {
+        let now_us = self.now_us();
+        if let Some(e) = self.lock().clients.get_mut(&client_id) {
+            e.summary.last_seen_us = now_us;
+        }
+    }
+
+    fn update(&self, client_id: ClientId, f: impl FnOnce(&mut ClientSummary)) {
+        if let Some(e) = self.lock().clients.get_mut(&client_id) {
+            f(&mut e.summary);
+        }
+        self.changed();
+    }
+
+    pub fn set_clock(&self, client_id: ClientId, estimate: ClockEstimate) {
+        self.update(client_id, |s| s.clock = Some(estimate));
+    }
+
+    pub fn set_renderer(&self, client_id: ClientId, info: RendererInfo) {
+        self.update(client_id, |s| s.renderer = Some(info));
+    }
+
+    pub fn set_frames(&self, client_id: ClientId, stats: FrameStats) {
+        self.update(client_id, |s| s.frames = Some(stats));
+    }
+
+    pub fn set_hidden(&self, client_id: ClientId, hidden: bool) {
+        self.update(client_id, |s| s.hidden = hidden);
+    }
+
+    /// Every row, ordered by client id.
+    pub fn snapshot(&self) -> Vec<ClientSummary> {
+        self.lock()
+            .clients
+            .values()
+            .map(|e| e.summary.clone())
+            .collect()
+    }
+
+    /// Show `text` on every participant page (and on those that join later).
+    /// Returns the sequence number and how many participants it was queued for.
+    pub fn set_participant_status(&self, text: String) -> (u32, usize) {
+        let mut lagging = Vec::new();
+        let (seq, n_sent) = {
+            let mut inner = self.lock();
+            inner.status_seq = inner.status_seq.wrapping_add(1);
+            let seq = inner.status_seq;
+            inner.status = Some((seq, text.clone()));
+            let mut n_sent = 0;
+            for e in inner.clients.values() {
+                let (Some(outbox), Role::Participant) = (&e.outbox, e.summary.role) else {
+                    continue;
+                };
+                let msg = Outgoing::Message(ServerMessage::ShowStatus {
+                    seq,
+                    text: text.clone(),
+                });
+                match outbox.try_send(msg) {
+                    Ok(()) => n_sent += 1,
+                    Err(_) => lagging.push(e.summary.client_id),
+                }
+            }
+            (seq, n_sent)
+        };
+        for id in lagging {
+            self.log(
+                LogLevel::Warn,
+                format!("client {id}: outbox full, status #{seq} not sent"),
+            );
+        }
+        (seq, n_sent)
+    }
+
+    pub fn subscribe_dashboard(&self) -> watch::Receiver<u64> {
+        self.dashboard_version.subscribe()
+    }
+
+    pub fn subscribe_log(&self) -> broadcast::Receiver<LogLine> {
+        self.log_tx.subscribe()
+    }
+
+    pub fn subscribe_shutdown(&self) -> watch::Receiver<bool> {
+        self.shutdown.subscribe()
+    }
+
+    /// Ask every connection to say goodbye and close.
+    pub fn begin_shutdown(&self) {
+        self.shutdown.send_replace(true);
+    }
+
+    /// Counts live websocket tasks so shutdown can wait for their goodbyes.
+    pub fn connection_guard(self: &std::sync::Arc<Self>) -> ConnectionGuard {
+        self.active_connections.fetch_add(1, Ordering::SeqCst);
+        ConnectionGuard {
+            hub: std::sync::Arc::clone(self),
+        }
+    }
+
+    pub fn active_connections(&self) -> usize {
+        self.active_connections.load(Ordering::SeqCst)
+    }
+}
+
+/// Held by a websocket task for its lifetime.
+#[derive(Debug)]
+pub struct ConnectionGuard {
+    hub: std::sync::Arc<Hub>,
+}
+
+impl Drop for ConnectionGuard {
+    fn drop(&mut self) {
+        self.hub.active_connections.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hub() -> Hub {
+        Hub::new("0123456789abcdef".into(), 1000, "run".into())
+    }
+
+    #[test]
+    fn clock_is_monotonic() {
+        let c = ServerClock::new();
+        let a = c.now_us();
+        let b = c.now_us();
+        assert!(b >= a && a >= 0);
+    }
+
+    #[test]
+    fn token_comparison() {
+        let h = hub();
+        assert!(h.token_matches("0123456789abcdef"));
+        assert!(!h.token_matches("0123456789abcdeF"));
+        assert!(!h.token_matches("0123456789abcde"));
+        assert!(!h.token_matches(""));
+    }
+
+    #[test]
+    fn status_reaches_participants_only_and_late_joiners() {
+        let h = hub();
+        let (ptx, mut prx) = mpsc::channel(4);
+        let (etx, mut erx) = mpsc::channel(4);
+        h.join(Role::Participant, "p".into(), ptx);
+        h.join(Role::Experimenter, "e".into(), etx);
+        assert_eq!(h.set_participant_status("Relax".into()), (1, 1));
+        assert_eq!(
+            prx.try_recv().unwrap(),
+            Outgoing::Message(ServerMessage::ShowStatus {
+                seq: 1,
+                text: "Relax".into()
+            })
+        );
+        assert!(erx.try_recv().is_err());
+        let (ltx, _lrx) = mpsc::channel(4);
+        let (_, status) = h.join(Role::Participant, "late".into(), ltx);
+        assert_eq!(status, Some((1, "Relax".into())));
+    }
+
+    #[test]
+    fn full_outbox_loses_the_message_not_the_hub() {
+        let h = hub();
+        let (ptx, _prx) = mpsc::channel(1);
+        h.join(Role::Participant, "p".into(), ptx);
+        assert_eq!(h.set_participant_status("a".into()), (1, 1));
+        assert_eq!(h.set_participant_status("b".into()), (2, 0));
+    }
+
+    #[test]
+    fn rows_survive_disconnect_and_are_pruned() {
+        let h = hub();
+        let mut ids = Vec::new();
+        for i in 0..(MAX_DISCONNECTED_ROWS + 5) {
+            let (tx, _rx) = mpsc::channel(1);
+            ids.push(h.join(Role::Participant, format!("p{i}"), tx).0);
+        }
+        let (tx, _rx) = mpsc::channel(1);
+        let live = h.join(Role::Experimenter, "e".into(), tx).0;
+        for id in &ids {
+            h.leave(*id);
+        }
+        let rows = h.snapshot();
+        assert_eq!(rows.len(), MAX_DISCONNECTED_ROWS + 1);
+        assert!(
+            rows.iter()
+                .any(|r| r.client_id == live && r.state == ConnectionState::Connected)
+        );
+        // The oldest disconnections went first.
+        assert!(!rows.iter().any(|r| r.client_id == ids[0]));
+    }
+}

@@ -1,0 +1,441 @@
+//! One websocket connection: a reader that decodes frames at the edge and a writer that stamps
+//! and sends. Generic over `Sink`/`Stream` of axum messages, so it runs on any transport.
+//!
+//! Bad input never ends a connection: a malformed, oversized, unknown or forbidden frame gets an
+//! `error` reply and a dashboard log line, and the next frame is read as usual. The only closes
+//! the server starts are a wrong experimenter token, no `hello` in time, and shutdown.
+
+use std::fmt::Display;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::ws::{CloseFrame, Message};
+use futures_util::{Sink, SinkExt, Stream, StreamExt};
+use noir_protocol::{
+    ClientId, ClientMessage, ControlCommand, ErrorCode, LogLevel, Role, ServerEvent, ServerMessage,
+    decode_client,
+};
+use tokio::sync::{broadcast, mpsc, watch};
+use tokio::time::{Instant, MissedTickBehavior};
+
+use crate::hub::{Hub, OUTBOX_DEPTH, Outgoing};
+
+/// How long a new connection may take to say `hello`.
+pub const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
+/// Dashboards get at most this many pushes per second; changes in between are coalesced.
+const DASHBOARD_MIN_INTERVAL: Duration = Duration::from_millis(100);
+/// And at least one a second, so `last_seen` stays fresh.
+const DASHBOARD_MAX_INTERVAL: Duration = Duration::from_secs(1);
+/// Close codes (RFC 6455 7.4).
+const CLOSE_GOING_AWAY: u16 = 1001;
+const CLOSE_POLICY: u16 = 1008;
+
+/// Serve one connection until either side ends it.
+pub async fn run_connection<S, R, E>(hub: Arc<Hub>, sink: S, mut stream: R, peer: String)
+where
+    S: Sink<Message> + Unpin + Send + 'static,
+    S::Error: Display,
+    R: Stream<Item = Result<Message, E>> + Unpin,
+    E: Display,
+{
+    let _guard = hub.connection_guard();
+    let (tx, rx) = mpsc::channel(OUTBOX_DEPTH);
+    let writer = tokio::spawn(write_loop(Arc::clone(&hub), sink, rx));
+    let mut conn = Conn {
+        hub: Arc::clone(&hub),
+        tx,
+        joined: None,
+        peer,
+    };
+    let mut shutdown = hub.subscribe_shutdown();
+    let hello_deadline = Instant::now() + HELLO_TIMEOUT;
+    loop {
+        let next = tokio::select! {
+            biased;
+            () = stopping(&mut shutdown) => break,
+            () = tokio::time::sleep_until(hello_deadline), if conn.joined.is_none() => {
+                conn.refuse(ErrorCode::NotJoined, "no hello within 10 s".into()).await;
+                conn.close(CLOSE_POLICY, "no hello").await;
+                break;
+            }
+            next = stream.next() => next,
+        };
+        // t1 of the clock exchange: as soon as the frame is read, before any decoding.
+        let t_rx_us = hub.now_us();
+        let flow = match next {
+            None => break,
+            Some(Err(e)) => {
+                tracing::debug!(peer = %conn.peer, "websocket read ended: {e}");
+                break;
+            }
+            Some(Ok(Message::Text(text))) => conn.on_text(text.as_str(), t_rx_us).await,
+            Some(Ok(Message::Binary(bytes))) => {
+                let message = format!(
+                    "binary frames ({} bytes) are not part of the protocol; send JSON text",
+                    bytes.len()
+                );
+                conn.refuse(ErrorCode::BinaryUnsupported, message).await;
+                Flow::Continue
+            }
+            // tungstenite answers pings itself.
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => Flow::Continue,
+            Some(Ok(Message::Close(_))) => break,
+        };
+        if matches!(flow, Flow::Stop) {
+            break;
+        }
+    }
+    if let Some((client_id, role)) = conn.joined {
+        hub.leave(client_id);
+        hub.log(
+            LogLevel::Info,
+            format!("client {client_id} ({}) disconnected", role_name(role)),
+        );
+    }
+    drop(conn);
+    // The writer ends when every outbox sender is gone (ours just now, the hub's in `leave`).
+    let _ = writer.await;
+}
+
+enum Flow {
+    Continue,
+    Stop,
+}
+
+struct Conn {
+    hub: Arc<Hub>,
+    tx: mpsc::Sender<Outgoing>,
+    joined: Option<(ClientId, Role)>,
+    peer: String,
+}
+
+impl Conn {
+    fn who(&self) -> String {
+        match self.joined {
+            Some((id, role)) => format!("client {id} ({})", role_name(role)),
+            None => format!("unjoined connection from {}", self.peer),
+        }
+    }
+
+    async fn send(&self, msg: ServerMessage) {
+        // Fails only once the writer has stopped, and then the reader stops next.
+        let _ = self.tx.send(Outgoing::Message(msg)).await;
+    }
+
+    async fn close(&self, code: u16, reason: &str) {
+        let _ = self
+            .tx
+            .send(Outgoing::Close {
+                code,
+                reason: reason.into(),
+            })
+            .await;
+    }
+
+    /// Answer a bad frame: an error on this socket and a warning on the dashboard.
+    async fn refuse(&self, code: ErrorCode, message: String) {
+        self.hub.log(
+            LogLevel::Warn,
+            format!("{}: refused a frame: {message}", self.who()),
+        );
+        self.send(ServerMessage::Error { code, message }).await;
+    }
+
+    async fn on_text(&mut self, text: &str, t_rx_us: i64) -> Flow {
+        if let Some((client_id, _)) = self.joined {
+            self.hub.seen(client_id);
+        }
+        let msg = match decode_client(text) {
+            Ok(msg) => msg,
+            Err(e) => {
+                self.refuse(e.code(), e.to_string()).await;
+                return Flow::Continue;
+            }
+        };
+        match (self.joined, msg) {
+            (
+                None,
+                ClientMessage::Hello {
+                    role,
+                    token,
+                    client_name,
+                },
+            ) => self.on_hello(role, token, client_name).await,
+            (None, other) => {
+                let message = format!("send hello before {}", other.kind());
+                self.refuse(ErrorCode::NotJoined, message).await;
+                Flow::Continue
+            }
+            (Some(_), ClientMessage::Hello { .. }) => {
+                self.refuse(
+                    ErrorCode::AlreadyJoined,
+                    "this connection already joined".into(),
+                )
+                .await;
+                Flow::Continue
+            }
+            (Some((client_id, role)), msg) => {
+                self.on_joined(client_id, role, msg, t_rx_us).await;
+                Flow::Continue
+            }
+        }
+    }
+
+    async fn on_hello(&mut self, role: Role, token: Option<String>, client_name: String) -> Flow {
+        if role == Role::Experimenter && !token.is_some_and(|t| self.hub.token_matches(&t)) {
+            self.refuse(
+                ErrorCode::Unauthorized,
+                "experimenter token missing or wrong".into(),
+            )
+            .await;
+            self.close(CLOSE_POLICY, "unauthorized").await;
+            return Flow::Stop;
+        }
+        let (client_id, status) = self.hub.join(role, client_name.clone(), self.tx.clone());
+        self.joined = Some((client_id, role));
+        let _ = self.tx.send(Outgoing::Joined(role)).await;
+        self.send(ServerMessage::Welcome {
+            client_id,
+            role,
+            server_run_id: self.hub.run_id().to_owned(),
+            clock_ping_interval_ms: self.hub.ping_interval_ms(),
+        })
+        .await;
+        if let (Role::Participant, Some((seq, text))) = (role, status) {
+            self.send(ServerMessage::ShowStatus { seq, text }).await;
+        }
+        self.hub.log(
+            LogLevel::Info,
+            format!(
+                "{} joined as {client_name:?} from {}",
+                self.who(),
+                self.peer
+            ),
+        );
+        Flow::Continue
+    }
+
+    async fn on_joined(&self, client_id: ClientId, role: Role, msg: ClientMessage, t_rx_us: i64) {
+        let hub = &self.hub;
+        match msg {
+            ClientMessage::ClockPing {
+                seq,
+                t_client_tx_us,
+            } => {
+                // t2 is stamped by the writer at the moment it sends.
+                let pong = ServerMessage::ClockPong {
+                    seq,
+                    t_client_tx_us,
+                    t_server_rx_us: t_rx_us,
+                    t_server_tx_us: 0,
+                };
+                self.send(pong).await;
+            }
+            ClientMessage::ClockReport { estimate } => hub.set_clock(client_id, estimate),
+            ClientMessage::RendererInfo { info } => {
+                hub.log(
+                    LogLevel::Info,
+                    format!(
+                        "{}: renders with {} on {:?}, {}x{} px",
+                        self.who(),
+                        info.backend,
+                        info.adapter,
+                        info.width_px,
+                        info.height_px
+                    ),
+                );
+                hub.set_renderer(client_id, info);
+            }
+            ClientMessage::FrameReport { stats } => hub.set_frames(client_id, stats),
+            ClientMessage::Ack {
+                seq,
+                t_shown_server_us,
+            } => hub.log(
+                LogLevel::Info,
+                format!(
+                    "{}: status #{seq} shown at t={t_shown_server_us} µs",
+                    self.who()
+                ),
+            ),
+            ClientMessage::KeyPressed { key, t_server_us } => hub.log(
+                LogLevel::Info,
+                format!("{}: key {key:?} at t={t_server_us} µs", self.who()),
+            ),
+            ClientMessage::VisibilityChanged {
+                hidden,
+                t_server_us,
+            } => {
+                let (level, what) = if hidden {
+                    (LogLevel::Warn, "hidden")
+                } else {
+                    (LogLevel::Info, "visible")
+                };
+                hub.log(
+                    level,
+                    format!("{}: page {what} at t={t_server_us} µs", self.who()),
+                );
+                hub.set_hidden(client_id, hidden);
+            }
+            ClientMessage::Control { command } if role == Role::Experimenter => {
+                self.on_control(command);
+            }
+            ClientMessage::Control { .. } => {
+                self.refuse(
+                    ErrorCode::PermissionDenied,
+                    "a participant may not send control messages".into(),
+                )
+                .await;
+            }
+            ClientMessage::Hello { .. } => {} // handled in on_text
+        }
+    }
+
+    fn on_control(&self, command: ControlCommand) {
+        match command {
+            ControlCommand::SetParticipantStatus { text } => {
+                let (seq, n_sent) = self.hub.set_participant_status(text.clone());
+                self.hub.log(
+                    LogLevel::Info,
+                    format!(
+                        "{}: status #{seq} {text:?} sent to {n_sent} participant(s)",
+                        self.who()
+                    ),
+                );
+            }
+        }
+    }
+}
+
+fn role_name(role: Role) -> &'static str {
+    match role {
+        Role::Participant => "participant",
+        Role::Experimenter => "experimenter",
+    }
+}
+
+/// Resolves once shutdown has begun (and never holds the watch guard across an await).
+async fn stopping(shutdown: &mut watch::Receiver<bool>) {
+    let _ = shutdown.wait_for(|stop| *stop).await;
+}
+
+/// Waits on a receiver that may not exist yet (before an experimenter joins).
+async fn changed(rx: &mut Option<watch::Receiver<u64>>) -> bool {
+    match rx {
+        Some(rx) => rx.changed().await.is_ok(),
+        None => std::future::pending().await,
+    }
+}
+
+async fn next_log(
+    rx: &mut Option<broadcast::Receiver<crate::hub::LogLine>>,
+) -> Result<crate::hub::LogLine, broadcast::error::RecvError> {
+    match rx {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Owns the sink: sends outbox messages, and for experimenters the dashboard and log feed.
+async fn write_loop<S>(hub: Arc<Hub>, mut sink: S, mut outbox: mpsc::Receiver<Outgoing>)
+where
+    S: Sink<Message> + Unpin + Send + 'static,
+    S::Error: Display,
+{
+    let mut shutdown = hub.subscribe_shutdown();
+    let mut dashboard: Option<watch::Receiver<u64>> = None;
+    let mut logs = None;
+    let mut dashboard_due: Option<Instant> = None;
+    let mut last_dashboard = Instant::now();
+    let mut tick = tokio::time::interval(DASHBOARD_MAX_INTERVAL);
+    tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    loop {
+        let msg = tokio::select! {
+            biased;
+            () = stopping(&mut shutdown) => {
+                let bye = ServerMessage::Goodbye { reason: "server shutting down".into() };
+                let _ = send(&hub, &mut sink, bye).await;
+                let _ = close(&mut sink, CLOSE_GOING_AWAY, "server shutting down").await;
+                return;
+            }
+            out = outbox.recv() => match out {
+                Some(Outgoing::Message(msg)) => msg,
+                Some(Outgoing::Close { code, reason }) => {
+                    let _ = close(&mut sink, code, &reason).await;
+                    return;
+                }
+                Some(Outgoing::Joined(Role::Experimenter)) => {
+                    dashboard = Some(hub.subscribe_dashboard());
+                    logs = Some(hub.subscribe_log());
+                    dashboard_due = Some(Instant::now());
+                    continue;
+                }
+                Some(Outgoing::Joined(Role::Participant)) => continue,
+                None => return,
+            },
+            () = async {
+                match dashboard_due {
+                    Some(due) => tokio::time::sleep_until(due).await,
+                    None => std::future::pending().await,
+                }
+            } => {
+                dashboard_due = None;
+                last_dashboard = Instant::now();
+                ServerMessage::Dashboard { clients: hub.snapshot() }
+            }
+            alive = changed(&mut dashboard) => {
+                if alive && dashboard_due.is_none() {
+                    dashboard_due = Some((last_dashboard + DASHBOARD_MIN_INTERVAL).max(Instant::now()));
+                }
+                continue;
+            }
+            line = next_log(&mut logs) => match line {
+                Ok(line) => ServerMessage::Log { level: line.level, text: line.text },
+                Err(broadcast::error::RecvError::Lagged(n)) => ServerMessage::Log {
+                    level: LogLevel::Warn,
+                    text: format!("dashboard fell behind: {n} log lines skipped"),
+                },
+                Err(broadcast::error::RecvError::Closed) => { logs = None; continue; }
+            },
+            _ = tick.tick(), if dashboard.is_some() => {
+                dashboard_due.get_or_insert_with(Instant::now);
+                continue;
+            }
+        };
+        if let Err(e) = send(&hub, &mut sink, msg).await {
+            tracing::debug!("websocket write ended: {e}");
+            return;
+        }
+    }
+}
+
+/// Stamp with the server clock at the moment of sending, encode, send.
+async fn send<S>(hub: &Hub, sink: &mut S, mut msg: ServerMessage) -> Result<(), String>
+where
+    S: Sink<Message> + Unpin,
+    S::Error: Display,
+{
+    let t_server_us = hub.now_us();
+    if let ServerMessage::ClockPong { t_server_tx_us, .. } = &mut msg {
+        *t_server_tx_us = t_server_us;
+    }
+    let text = serde_json::to_string(&ServerEvent::new(t_server_us, msg))
+        .map_err(|e| format!("encoding failed: {e}"))?;
+    sink.send(Message::Text(text.into()))
+        .await
+        .map_err(|e| e.to_string())
+}
+
+async fn close<S>(sink: &mut S, code: u16, reason: &str) -> Result<(), String>
+where
+    S: Sink<Message> + Unpin,
+    S::Error: Display,
+{
+    let frame = CloseFrame {
+        code,
+        reason: reason.to_owned().into(),
+    };
+    sink.send(Message::Close(Some(frame)))
+        .await
+        .map_err(|e| e.to_string())?;
+    sink.close().await.map_err(|e| e.to_string())
+}

@@ -1,0 +1,257 @@
+//! The message types. Internally tagged (`"type": "clock_ping"`), snake_case, integer microseconds.
+
+use serde::{Deserialize, Serialize};
+
+use crate::PROTOCOL_VERSION;
+use crate::clock::ClockEstimate;
+
+/// Server-assigned id of one websocket connection; unique for the server's lifetime.
+pub type ClientId = u64;
+
+/// What a connection may do. Chosen in [`ClientMessage::Hello`].
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// The person wearing the cap: receives stimuli, reports frames and acks, cannot control.
+    Participant,
+    /// The lab operator: controls the session, sees every client. Needs the experimenter token.
+    Experimenter,
+}
+
+/// Every frame the server sends.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct ServerEvent {
+    /// Protocol version, [`PROTOCOL_VERSION`].
+    pub v: u32,
+    /// When the server sent this, on its one monotonic clock (µs since server start).
+    pub t_server_us: i64,
+    #[serde(flatten)]
+    pub msg: ServerMessage,
+}
+
+impl ServerEvent {
+    pub fn new(t_server_us: i64, msg: ServerMessage) -> Self {
+        Self {
+            v: PROTOCOL_VERSION,
+            t_server_us,
+            msg,
+        }
+    }
+}
+
+/// Every frame a client sends.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct ClientEnvelope {
+    /// Protocol version, [`PROTOCOL_VERSION`].
+    pub v: u32,
+    #[serde(flatten)]
+    pub msg: ClientMessage,
+}
+
+impl ClientEnvelope {
+    pub fn new(msg: ClientMessage) -> Self {
+        Self {
+            v: PROTOCOL_VERSION,
+            msg,
+        }
+    }
+}
+
+/// Server to client.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// Answer to a valid `hello`: the connection is now joined with this role.
+    Welcome {
+        client_id: ClientId,
+        role: Role,
+        /// Random id of this server run; a client seeing a new one knows the server restarted.
+        server_run_id: String,
+        /// How often the client should repeat its clock ping once synchronised.
+        clock_ping_interval_ms: u32,
+    },
+    /// Answer to a `clock_ping`: the NTP-style t1 (receive) and t2 (transmit) server stamps.
+    ClockPong {
+        seq: u32,
+        /// t0, echoed from the ping.
+        t_client_tx_us: i64,
+        /// t1: when the server read the ping.
+        t_server_rx_us: i64,
+        /// t2: when the server wrote this pong (equal to the envelope's `t_server_us`).
+        t_server_tx_us: i64,
+    },
+    /// Participant: show this text in the status line, then `ack` with the time it was shown.
+    ShowStatus { seq: u32, text: String },
+    /// Experimenter: the state of every client the server knows.
+    Dashboard { clients: Vec<ClientSummary> },
+    /// Experimenter: one line for the log pane.
+    Log { level: LogLevel, text: String },
+    /// Something the client sent was refused. The connection stays open unless noted.
+    Error { code: ErrorCode, message: String },
+    /// The server is shutting down; the client should reconnect with backoff.
+    Goodbye { reason: String },
+}
+
+/// Client to server.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ClientMessage {
+    /// First message of every connection.
+    Hello {
+        role: Role,
+        /// Experimenter token; ignored for participants.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        token: Option<String>,
+        /// Free text shown on the dashboard (e.g. "participant page").
+        client_name: String,
+    },
+    /// NTP-style request, repeated by each client; answered by `clock_pong`.
+    ClockPing { seq: u32, t_client_tx_us: i64 },
+    /// The client's current clock estimate, sent after each update; shown on the dashboard.
+    ClockReport { estimate: ClockEstimate },
+    /// Which graphics path the page renders with.
+    RendererInfo { info: RendererInfo },
+    /// Frames presented since the previous report, stamped in server time.
+    FrameReport { stats: FrameStats },
+    /// A `show_status` (or later a cue) became visible at `t_shown_server_us`.
+    Ack { seq: u32, t_shown_server_us: i64 },
+    /// A key went down on the page.
+    KeyPressed { key: String, t_server_us: i64 },
+    /// The page became hidden or visible (tab switch, minimise): stimuli were not seen meanwhile.
+    VisibilityChanged { hidden: bool, t_server_us: i64 },
+    /// Experimenter only: control the session.
+    Control { command: ControlCommand },
+}
+
+/// What an experimenter may ask of the session.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[serde(tag = "command", rename_all = "snake_case")]
+pub enum ControlCommand {
+    /// Show text in every participant page's status line.
+    SetParticipantStatus { text: String },
+}
+
+impl ClientMessage {
+    /// Whether only an experimenter may send this.
+    pub fn is_control(&self) -> bool {
+        matches!(self, ClientMessage::Control { .. })
+    }
+
+    /// The wire tag, for logs and error messages.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ClientMessage::Hello { .. } => "hello",
+            ClientMessage::ClockPing { .. } => "clock_ping",
+            ClientMessage::ClockReport { .. } => "clock_report",
+            ClientMessage::RendererInfo { .. } => "renderer_info",
+            ClientMessage::FrameReport { .. } => "frame_report",
+            ClientMessage::Ack { .. } => "ack",
+            ClientMessage::KeyPressed { .. } => "key_pressed",
+            ClientMessage::VisibilityChanged { .. } => "visibility_changed",
+            ClientMessage::Control { .. } => "control",
+        }
+    }
+}
+
+impl ServerMessage {
+    /// The wire tag, for logs.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ServerMessage::Welcome { .. } => "welcome",
+            ServerMessage::ClockPong { .. } => "clock_pong",
+            ServerMessage::ShowStatus { .. } => "show_status",
+            ServerMessage::Dashboard { .. } => "dashboard",
+            ServerMessage::Log { .. } => "log",
+            ServerMessage::Error { .. } => "error",
+            ServerMessage::Goodbye { .. } => "goodbye",
+        }
+    }
+}
+
+/// Why a client frame was refused.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// Not JSON, or not a JSON object.
+    Malformed,
+    /// Larger than [`crate::MAX_MESSAGE_BYTES`].
+    Oversized,
+    /// A `type` this server does not know.
+    UnknownType,
+    /// A known `type` with missing or ill-typed fields.
+    InvalidMessage,
+    /// `v` differs from the server's [`crate::PROTOCOL_VERSION`].
+    UnsupportedVersion,
+    /// Binary frames are not part of the protocol.
+    BinaryUnsupported,
+    /// Anything but `hello` before the connection has joined.
+    NotJoined,
+    /// A second `hello` on a joined connection.
+    AlreadyJoined,
+    /// Experimenter `hello` with a missing or wrong token; the connection is then closed.
+    Unauthorized,
+    /// A participant sent a control message.
+    PermissionDenied,
+}
+
+/// Severity of a dashboard log line.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum LogLevel {
+    Info,
+    Warn,
+    Error,
+}
+
+/// Whether a known client is connected now.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ConnectionState {
+    Connected,
+    Disconnected,
+}
+
+/// One row of the experimenter dashboard.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct ClientSummary {
+    pub client_id: ClientId,
+    pub role: Role,
+    pub client_name: String,
+    pub state: ConnectionState,
+    pub connected_at_us: i64,
+    /// Server time of the last frame received from this client.
+    pub last_seen_us: i64,
+    /// The client's latest clock report, if any yet.
+    pub clock: Option<ClockEstimate>,
+    pub renderer: Option<RendererInfo>,
+    /// The latest frame report, if any yet.
+    pub frames: Option<FrameStats>,
+    pub hidden: bool,
+}
+
+/// The graphics path a page renders with.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct RendererInfo {
+    /// "webgpu" or "webgl2".
+    pub backend: String,
+    /// Adapter name as the browser reports it.
+    pub adapter: String,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub device_pixel_ratio: f64,
+}
+
+/// Frames presented during one report period, stamped in server time.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct FrameStats {
+    /// Index of the first frame in this period; frame indices count from page load.
+    pub first_frame: u64,
+    pub n_frames: u32,
+    /// Frames that came later than 1.5 refresh intervals after their predecessor.
+    pub n_late: u32,
+    pub t_first_server_us: i64,
+    pub t_last_server_us: i64,
+    /// Median and largest frame interval in the period.
+    pub median_interval_us: i64,
+    pub max_interval_us: i64,
+}

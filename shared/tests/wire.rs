@@ -1,0 +1,169 @@
+//! Pins the wire shape of every message kind. A failing snapshot means peers built from an older
+//! commit may no longer understand this one: accept it (`cargo insta accept`) only together with a
+//! protocol version bump or a deliberate, compatible change.
+
+use noir_protocol::clock::ClockEstimate;
+use noir_protocol::*;
+
+fn estimate() -> ClockEstimate {
+    ClockEstimate {
+        offset_us: -1_234_567,
+        rtt_us: 420,
+        uncertainty_us: 311,
+        n_samples: 12,
+    }
+}
+
+fn renderer() -> RendererInfo {
+    RendererInfo {
+        backend: "webgl2".into(),
+        adapter: "ANGLE (Google, SwiftShader)".into(),
+        width_px: 1280,
+        height_px: 720,
+        device_pixel_ratio: 1.0,
+    }
+}
+
+fn frames() -> FrameStats {
+    FrameStats {
+        first_frame: 600,
+        n_frames: 60,
+        n_late: 1,
+        t_first_server_us: 10_000_000,
+        t_last_server_us: 10_983_333,
+        median_interval_us: 16_667,
+        max_interval_us: 33_334,
+    }
+}
+
+fn client_examples() -> Vec<ClientMessage> {
+    vec![
+        ClientMessage::Hello {
+            role: Role::Experimenter,
+            token: Some("abc123".into()),
+            client_name: "experimenter dashboard".into(),
+        },
+        ClientMessage::Hello {
+            role: Role::Participant,
+            token: None,
+            client_name: "participant page".into(),
+        },
+        ClientMessage::ClockPing {
+            seq: 7,
+            t_client_tx_us: 5_000_100,
+        },
+        ClientMessage::ClockReport {
+            estimate: estimate(),
+        },
+        ClientMessage::RendererInfo { info: renderer() },
+        ClientMessage::FrameReport { stats: frames() },
+        ClientMessage::Ack {
+            seq: 3,
+            t_shown_server_us: 11_000_000,
+        },
+        ClientMessage::KeyPressed {
+            key: " ".into(),
+            t_server_us: 11_500_000,
+        },
+        ClientMessage::VisibilityChanged {
+            hidden: true,
+            t_server_us: 12_000_000,
+        },
+        ClientMessage::Control {
+            command: ControlCommand::SetParticipantStatus {
+                text: "Relax".into(),
+            },
+        },
+    ]
+}
+
+fn server_examples() -> Vec<ServerMessage> {
+    vec![
+        ServerMessage::Welcome {
+            client_id: 4,
+            role: Role::Participant,
+            server_run_id: "5f1d0c2a9b7e4c11".into(),
+            clock_ping_interval_ms: 1000,
+        },
+        ServerMessage::ClockPong {
+            seq: 7,
+            t_client_tx_us: 5_000_100,
+            t_server_rx_us: 3_765_733,
+            t_server_tx_us: 3_765_741,
+        },
+        ServerMessage::ShowStatus {
+            seq: 3,
+            text: "Relax".into(),
+        },
+        ServerMessage::Dashboard {
+            clients: vec![ClientSummary {
+                client_id: 4,
+                role: Role::Participant,
+                client_name: "participant page".into(),
+                state: ConnectionState::Connected,
+                connected_at_us: 1_000_000,
+                last_seen_us: 12_000_000,
+                clock: Some(estimate()),
+                renderer: Some(renderer()),
+                frames: Some(frames()),
+                hidden: false,
+            }],
+        },
+        ServerMessage::Log {
+            level: LogLevel::Warn,
+            text: "participant 4 page hidden".into(),
+        },
+        ServerMessage::Error {
+            code: ErrorCode::PermissionDenied,
+            message: "a participant may not send control messages".into(),
+        },
+        ServerMessage::Goodbye {
+            reason: "server shutting down".into(),
+        },
+    ]
+}
+
+#[test]
+fn client_wire_shape() {
+    let lines: Vec<String> = client_examples()
+        .into_iter()
+        .map(|m| serde_json::to_string(&ClientEnvelope::new(m)).unwrap())
+        .collect();
+    insta::assert_snapshot!(lines.join("\n"));
+}
+
+#[test]
+fn server_wire_shape() {
+    let lines: Vec<String> = server_examples()
+        .into_iter()
+        .map(|m| serde_json::to_string(&ServerEvent::new(3_765_741, m)).unwrap())
+        .collect();
+    insta::assert_snapshot!(lines.join("\n"));
+}
+
+#[test]
+fn examples_cover_every_kind_and_round_trip() {
+    // `kind()` is an exhaustive match, so a new variant must be named there; the decoder's tag
+    // lists must then name it too, and the examples must show it.
+    use std::collections::BTreeSet;
+    let client_kinds: BTreeSet<_> = client_examples().iter().map(ClientMessage::kind).collect();
+    assert_eq!(
+        client_kinds,
+        CLIENT_KINDS.iter().copied().collect::<BTreeSet<_>>()
+    );
+    let server_kinds: BTreeSet<_> = server_examples().iter().map(ServerMessage::kind).collect();
+    assert_eq!(
+        server_kinds,
+        SERVER_KINDS.iter().copied().collect::<BTreeSet<_>>()
+    );
+
+    for m in client_examples() {
+        let text = serde_json::to_string(&ClientEnvelope::new(m.clone())).unwrap();
+        assert_eq!(decode_client(&text).unwrap(), m, "{text}");
+    }
+    for m in server_examples() {
+        let event = ServerEvent::new(42, m);
+        let text = serde_json::to_string(&event).unwrap();
+        assert_eq!(decode_server(&text).unwrap(), event, "{text}");
+    }
+}
