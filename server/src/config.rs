@@ -80,9 +80,14 @@ impl Config {
             })?;
             // Parse it ourselves first so a syntax error names the file, line and column.
             if let Err(e) = text.parse::<toml::Table>() {
+                let at = e.span().map_or(0, |s| s.start).min(text.len());
+                let before = &text[..at];
+                let line = before.matches('\n').count() + 1;
+                let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+                let message = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
                 return Err(ConfigError::File {
                     path: path.to_owned(),
-                    problem: e.to_string().replace('\n', " "),
+                    problem: format!("line {line}, column {column}: {message}"),
                 });
             }
             figment = figment.merge(Toml::file_exact(path));
@@ -94,7 +99,7 @@ impl Config {
             let key = rest.to_ascii_lowercase().replace("__", ".");
             figment = figment.merge(EnvVar { name, key, value });
         }
-        let config: Config = figment.extract().map_err(key_error)?;
+        let config: Config = figment.extract().map_err(|e| key_error(&e))?;
         config.validate()?;
         Ok(config)
     }
@@ -197,7 +202,7 @@ fn check_origin(origin: &str) -> Result<(), String> {
     Ok(())
 }
 
-fn key_error(e: figment::Error) -> ConfigError {
+fn key_error(e: &figment::Error) -> ConfigError {
     let key = if e.path.is_empty() {
         "(top level)".to_owned()
     } else {

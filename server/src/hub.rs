@@ -262,13 +262,13 @@ impl Hub {
 
     /// Show `text` on every participant page (and on those that join later).
     /// Returns the sequence number and how many participants it was queued for.
-    pub fn set_participant_status(&self, text: String) -> (u32, usize) {
+    pub fn set_participant_status(&self, text: &str) -> (u32, usize) {
         let mut lagging = Vec::new();
         let (seq, n_sent) = {
             let mut inner = self.lock();
             inner.status_seq = inner.status_seq.wrapping_add(1);
             let seq = inner.status_seq;
-            inner.status = Some((seq, text.clone()));
+            inner.status = Some((seq, text.to_owned()));
             let mut n_sent = 0;
             for e in inner.clients.values() {
                 let (Some(outbox), Role::Participant) = (&e.outbox, e.summary.role) else {
@@ -276,7 +276,7 @@ impl Hub {
                 };
                 let msg = Outgoing::Message(ServerMessage::ShowStatus {
                     seq,
-                    text: text.clone(),
+                    text: text.to_owned(),
                 });
                 match outbox.try_send(msg) {
                     Ok(()) => n_sent += 1,
@@ -368,7 +368,7 @@ mod tests {
         let (etx, mut erx) = mpsc::channel(4);
         h.join(Role::Participant, "p".into(), ptx);
         h.join(Role::Experimenter, "e".into(), etx);
-        assert_eq!(h.set_participant_status("Relax".into()), (1, 1));
+        assert_eq!(h.set_participant_status("Relax"), (1, 1));
         assert_eq!(
             prx.try_recv().unwrap(),
             Outgoing::Message(ServerMessage::ShowStatus {
@@ -387,8 +387,8 @@ mod tests {
         let h = hub();
         let (ptx, _prx) = mpsc::channel(1);
         h.join(Role::Participant, "p".into(), ptx);
-        assert_eq!(h.set_participant_status("a".into()), (1, 1));
-        assert_eq!(h.set_participant_status("b".into()), (2, 0));
+        assert_eq!(h.set_participant_status("a"), (1, 1));
+        assert_eq!(h.set_participant_status("b"), (2, 0));
     }
 
     #[test]

@@ -293,7 +293,7 @@ impl Conn {
     fn on_control(&self, command: ControlCommand) {
         match command {
             ControlCommand::SetParticipantStatus { text } => {
-                let (seq, n_sent) = self.hub.set_participant_status(text.clone());
+                let (seq, n_sent) = self.hub.set_participant_status(&text);
                 self.hub.log(
                     LogLevel::Info,
                     format!(

@@ -1,0 +1,410 @@
+//! NOIR end-to-end harness: the real server on a free port, real websocket clients, and Debian's
+//! headless Chromium driven over WebDriver (chromedriver + fantoccini).
+//!
+//! Nothing here is mocked. When something the tests need is missing (the built frontend bundle,
+//! Chromium), the harness fails with a message saying what to run; it never skips silently.
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use futures_util::{SinkExt, StreamExt};
+use noir_protocol::{ClientEnvelope, ClientMessage, Role, ServerEvent, ServerMessage};
+use noir_server::{Config, ServerHandle};
+use tokio_tungstenite::tungstenite::Message;
+
+/// The experimenter token every test server uses.
+pub const TEST_TOKEN: &str = "e2e-token-0123456789abcdef";
+
+/// The workspace root (this crate lives in `e2e/`).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_owned)
+        .unwrap_or_default()
+}
+
+/// The built frontend must exist for browser tests; say how to build it if not.
+pub fn require_frontend_bundle() -> Result<()> {
+    let js = workspace_root().join("static/pkg/noir_frontend.js");
+    if !js.is_file() {
+        bail!(
+            "{} is missing: build the frontend with scripts/build-web (scripts/test does)",
+            js.display()
+        );
+    }
+    Ok(())
+}
+
+/// Show server logs in test output (captured by the test harness, printed on failure).
+pub fn init_test_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::new("info"))
+        .with_test_writer()
+        .try_init();
+}
+
+/// A NOIR server on a loopback port, serving the repository's `static/`.
+#[derive(Debug)]
+pub struct TestServer {
+    handle: ServerHandle,
+}
+
+impl TestServer {
+    /// On a free port.
+    pub async fn start() -> Result<Self> {
+        Self::start_on(0).await
+    }
+
+    /// On a given port (0 = free), e.g. to restart on the port pages are connected to.
+    pub async fn start_on(port: u16) -> Result<Self> {
+        let mut config = Config::embedded()?;
+        config.server.port = port;
+        config.server.static_dir = workspace_root().join("static");
+        config.server.experimenter_token = TEST_TOKEN.into();
+        let handle = noir_server::start(&config).await?;
+        Ok(Self { handle })
+    }
+
+    pub fn handle(&self) -> &ServerHandle {
+        &self.handle
+    }
+
+    pub fn addr(&self) -> SocketAddr {
+        self.handle.local_addr()
+    }
+
+    pub fn ws_url(&self) -> String {
+        format!("ws://{}{}", self.addr(), noir_protocol::WS_PATH)
+    }
+
+    pub async fn shutdown(self) -> Result<()> {
+        Ok(self.handle.shutdown().await?)
+    }
+}
+
+/// A raw protocol client over a real websocket, for bad-input and clock tests.
+#[derive(Debug)]
+pub struct WsClient {
+    socket: tokio_tungstenite::WebSocketStream<
+        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+    >,
+}
+
+/// How long a test waits for one expected frame.
+pub const FRAME_TIMEOUT: Duration = Duration::from_secs(5);
+
+impl WsClient {
+    pub async fn connect(url: &str) -> Result<Self> {
+        let (socket, _) = tokio_tungstenite::connect_async(url)
+            .await
+            .context("websocket connect")?;
+        Ok(Self { socket })
+    }
+
+    /// Connect and complete `hello`, returning the client and its welcome.
+    pub async fn join(url: &str, role: Role, token: Option<&str>) -> Result<(Self, ServerEvent)> {
+        let mut c = Self::connect(url).await?;
+        c.send(ClientMessage::Hello {
+            role,
+            token: token.map(str::to_owned),
+            client_name: format!("e2e {role:?}"),
+        })
+        .await?;
+        let welcome = c
+            .recv_until(|m| matches!(m, ServerMessage::Welcome { .. }))
+            .await?;
+        Ok((c, welcome))
+    }
+
+    pub async fn send(&mut self, msg: ClientMessage) -> Result<()> {
+        self.send_text(serde_json::to_string(&ClientEnvelope::new(msg))?)
+            .await
+    }
+
+    pub async fn send_text(&mut self, text: String) -> Result<()> {
+        Ok(self.socket.send(Message::text(text)).await?)
+    }
+
+    pub async fn send_raw(&mut self, msg: Message) -> Result<()> {
+        Ok(self.socket.send(msg).await?)
+    }
+
+    /// The next server frame, decoded. Errors on close, timeout or an undecodable frame.
+    pub async fn recv(&mut self) -> Result<ServerEvent> {
+        loop {
+            let frame = tokio::time::timeout(FRAME_TIMEOUT, self.socket.next())
+                .await
+                .context("no frame within the timeout")?;
+            match frame {
+                Some(Ok(Message::Text(text))) => {
+                    return noir_protocol::decode_server(text.as_str())
+                        .with_context(|| format!("server sent an undecodable frame: {text}"));
+                }
+                Some(Ok(Message::Close(frame))) => bail!("server closed the socket: {frame:?}"),
+                Some(Ok(_)) => continue,
+                Some(Err(e)) => bail!("websocket error: {e}"),
+                None => bail!("websocket ended"),
+            }
+        }
+    }
+
+    /// Skip frames until one matches.
+    pub async fn recv_until(
+        &mut self,
+        want: impl Fn(&ServerMessage) -> bool,
+    ) -> Result<ServerEvent> {
+        let deadline = Instant::now() + FRAME_TIMEOUT;
+        loop {
+            if Instant::now() > deadline {
+                bail!("no matching frame within {FRAME_TIMEOUT:?}");
+            }
+            let event = self.recv().await?;
+            if want(&event.msg) {
+                return Ok(event);
+            }
+        }
+    }
+
+    /// The close frame the server ends with (skipping text frames before it).
+    pub async fn recv_close(&mut self) -> Result<Option<u16>> {
+        loop {
+            let frame = tokio::time::timeout(FRAME_TIMEOUT, self.socket.next())
+                .await
+                .context("no close within the timeout")?;
+            match frame {
+                Some(Ok(Message::Close(frame))) => return Ok(frame.map(|f| u16::from(f.code))),
+                Some(Ok(_)) => continue,
+                Some(Err(_)) | None => return Ok(None),
+            }
+        }
+    }
+
+    /// One clock exchange: proves the connection is alive and returns the pong.
+    pub async fn ping(&mut self, seq: u32) -> Result<ServerEvent> {
+        self.send(ClientMessage::ClockPing {
+            seq,
+            t_client_tx_us: 0,
+        })
+        .await?;
+        self.recv_until(|m| matches!(m, ServerMessage::ClockPong { seq: s, .. } if *s == seq))
+            .await
+    }
+}
+
+static PROFILE_COUNTER: AtomicU32 = AtomicU32::new(0);
+
+fn find_program(candidates: &[&str]) -> Option<PathBuf> {
+    candidates
+        .iter()
+        .map(PathBuf::from)
+        .find(|p| p.is_file())
+        .or_else(|| {
+            let path = std::env::var_os("PATH")?;
+            std::env::split_paths(&path)
+                .flat_map(|dir| candidates.iter().map(move |c| dir.join(c)))
+                .find(|p| p.is_file())
+        })
+}
+
+#[allow(clippy::print_stderr)] // the test harness captures stderr per test
+fn forward_browser_line(line: &str) {
+    eprintln!("[browser] {line}");
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// Headless Chromium under chromedriver, with its console forwarded to the test log.
+#[derive(Debug)]
+pub struct Browser {
+    pub client: fantoccini::Client,
+    driver: Child,
+    profile_dir: PathBuf,
+}
+
+impl Browser {
+    pub async fn launch() -> Result<Self> {
+        let chromium = find_program(&["/usr/bin/chromium", "chromium", "chromium-browser"])
+            .context("Chromium not found: run scripts/setup (installs Debian's chromium)")?;
+        let chromedriver = find_program(&["/usr/bin/chromedriver", "chromedriver"])
+            .context("chromedriver not found: run scripts/setup (installs chromium-driver)")?;
+        let port = free_port()?;
+        let n = PROFILE_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let profile_dir =
+            std::env::temp_dir().join(format!("noir-e2e-chromium-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&profile_dir)?;
+        let mut driver = {
+            use std::os::unix::process::CommandExt as _;
+            Command::new(&chromedriver)
+                .arg(format!("--port={port}"))
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                // Its own process group, so Drop can end Chromium's processes with it.
+                .process_group(0)
+                .spawn()
+                .with_context(|| format!("starting {}", chromedriver.display()))?
+        };
+        if let Some(stderr) = driver.stderr.take() {
+            std::thread::Builder::new()
+                .name("chromium-console".into())
+                .spawn(move || {
+                    for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                        // Chromium's --enable-logging=stderr prints page console lines as CONSOLE(...).
+                        if line.contains("CONSOLE") || line.contains("ERROR") {
+                            forward_browser_line(&line);
+                        }
+                    }
+                })?;
+        }
+        let mut caps = serde_json::Map::new();
+        caps.insert(
+            "goog:chromeOptions".into(),
+            serde_json::json!({
+                "binary": chromium,
+                "args": [
+                    // From ../shared/TOOLCHAIN.md: what works as root on these machines.
+                    "--headless", "--no-sandbox", "--disable-gpu-sandbox", "--disable-quic",
+                    "--no-first-run", "--disable-background-networking",
+                    "--disable-component-update", "--disable-sync",
+                    format!("--user-data-dir={}", profile_dir.display()),
+                    "--window-size=1280,720",
+                    // Two pages run side by side; neither may be throttled as a background one.
+                    "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+                    "--disable-backgrounding-occluded-windows",
+                    "--enable-logging=stderr", "--v=0",
+                ],
+            }),
+        );
+        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+        let url = format!("http://127.0.0.1:{port}");
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let client = loop {
+            match fantoccini::ClientBuilder::new(connector.clone())
+                .capabilities(caps.clone())
+                .connect(&url)
+                .await
+            {
+                Ok(client) => break client,
+                Err(e) if Instant::now() < deadline => {
+                    tracing::debug!("chromedriver not ready yet: {e}");
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+                Err(e) => bail!("cannot start a Chromium session through chromedriver: {e}"),
+            }
+        };
+        Ok(Self {
+            client,
+            driver,
+            profile_dir,
+        })
+    }
+
+    /// Run a script in the current window and return its value.
+    pub async fn eval(&self, script: &str) -> Result<serde_json::Value> {
+        Ok(self.client.execute(script, vec![]).await?)
+    }
+
+    /// Poll a script until it returns a truthy value; returns that value.
+    pub async fn wait_for(
+        &self,
+        what: &str,
+        script: &str,
+        timeout: Duration,
+    ) -> Result<serde_json::Value> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let v = self.eval(script).await?;
+            let truthy = !matches!(&v, serde_json::Value::Null | serde_json::Value::Bool(false))
+                && v != serde_json::json!("")
+                && v != serde_json::json!(0);
+            if truthy {
+                return Ok(v);
+            }
+            if Instant::now() > deadline {
+                bail!("timed out after {timeout:?} waiting for {what} (last value {v})");
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    /// End the session and Chromium.
+    pub async fn quit(self) -> Result<()> {
+        let client = self.client.clone();
+        client
+            .close()
+            .await
+            .context("closing the WebDriver session")?;
+        Ok(())
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        // Chromium runs in chromedriver's process group; end them all.
+        let _ = Command::new("kill")
+            .args(["-KILL", "--", &format!("-{}", self.driver.id())])
+            .stderr(Stdio::null())
+            .status();
+        let _ = self.driver.kill();
+        let _ = self.driver.wait();
+        let _ = std::fs::remove_dir_all(&self.profile_dir);
+    }
+}
+
+/// Count pixels of a PNG screenshot that are bright (the fixation cross) and report the colour
+/// at a corner (the background).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScreenshotStats {
+    pub width: u32,
+    pub height: u32,
+    pub n_bright: usize,
+    pub n_distinct_colours: usize,
+    pub centre_rgb: [u8; 3],
+    pub corner_rgb: [u8; 3],
+}
+
+pub fn screenshot_stats(png_bytes: &[u8]) -> Result<ScreenshotStats> {
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(png_bytes));
+    decoder.set_transformations(png::Transformations::normalize_to_color8());
+    let mut reader = decoder.read_info()?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf)?;
+    let channels = info.color_type.samples();
+    if channels < 3 {
+        bail!("screenshot is not RGB ({:?})", info.color_type);
+    }
+    let (w, h) = (info.width as usize, info.height as usize);
+    let px = |x: usize, y: usize| {
+        let i = (y * w + x) * channels;
+        [buf[i], buf[i + 1], buf[i + 2]]
+    };
+    let mut colours = std::collections::HashSet::new();
+    let mut n_bright = 0;
+    for y in 0..h {
+        for x in 0..w {
+            let p = px(x, y);
+            if colours.len() < 1024 {
+                colours.insert(p);
+            }
+            if p.iter().all(|&c| c > 200) {
+                n_bright += 1;
+            }
+        }
+    }
+    Ok(ScreenshotStats {
+        width: info.width,
+        height: info.height,
+        n_bright,
+        n_distinct_colours: colours.len(),
+        centre_rgb: px(w / 2, h / 2),
+        corner_rgb: px(2, h - 3),
+    })
+}

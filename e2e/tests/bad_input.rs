@@ -1,0 +1,225 @@
+//! Every bad-input rule, over a real socket against the real server: the offending frame gets a
+//! typed error on that socket, the connection and the session carry on, the dashboard hears of it.
+
+use noir_e2e::{TEST_TOKEN, TestServer, WsClient, init_test_logging};
+use noir_protocol::{
+    ClientMessage, ControlCommand, ErrorCode, LogLevel, MAX_MESSAGE_BYTES, Role, ServerMessage,
+};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+async fn expect_error(c: &mut WsClient, code: ErrorCode) -> String {
+    let event = c
+        .recv_until(|m| matches!(m, ServerMessage::Error { .. }))
+        .await
+        .unwrap();
+    match event.msg {
+        ServerMessage::Error { code: got, message } => {
+            assert_eq!(got, code, "{message}");
+            message
+        }
+        _ => unreachable!(),
+    }
+}
+
+#[tokio::test]
+async fn bad_frames_get_an_error_and_the_connection_survives() {
+    init_test_logging();
+    let server = TestServer::start().await.unwrap();
+    let url = server.ws_url();
+    let (mut exp, _) = WsClient::join(&url, Role::Experimenter, Some(TEST_TOKEN))
+        .await
+        .unwrap();
+    let (mut p, _) = WsClient::join(&url, Role::Participant, None).await.unwrap();
+
+    p.send_text("{\"v\":1,\n\"type\": clock_ping}".into())
+        .await
+        .unwrap();
+    let m = expect_error(&mut p, ErrorCode::Malformed).await;
+    assert!(m.contains("line 2, column 9"), "{m}");
+    p.ping(1).await.unwrap();
+
+    p.send_text("[1, 2, 3]".into()).await.unwrap();
+    let m = expect_error(&mut p, ErrorCode::Malformed).await;
+    assert!(m.contains("an array"), "{m}");
+
+    let big = format!(
+        r#"{{"v":1,"type":"clock_ping","pad":"{}"}}"#,
+        "x".repeat(MAX_MESSAGE_BYTES)
+    );
+    p.send_text(big).await.unwrap();
+    let m = expect_error(&mut p, ErrorCode::Oversized).await;
+    assert!(m.contains("1048576"), "{m}");
+    p.ping(2).await.unwrap();
+
+    p.send_text(r#"{"v":1,"type":"self_destruct"}"#.into())
+        .await
+        .unwrap();
+    let m = expect_error(&mut p, ErrorCode::UnknownType).await;
+    assert!(m.contains("self_destruct"), "{m}");
+
+    p.send_text(r#"{"v":1,"type":"clock_ping","seq":"x","t_client_tx_us":1}"#.into())
+        .await
+        .unwrap();
+    let m = expect_error(&mut p, ErrorCode::InvalidMessage).await;
+    assert!(m.contains("clock_ping"), "{m}");
+
+    p.send_text(r#"{"v":99,"type":"clock_ping","seq":1,"t_client_tx_us":1}"#.into())
+        .await
+        .unwrap();
+    expect_error(&mut p, ErrorCode::UnsupportedVersion).await;
+
+    p.send_raw(Message::binary(vec![1u8, 2, 3])).await.unwrap();
+    expect_error(&mut p, ErrorCode::BinaryUnsupported).await;
+
+    p.send(ClientMessage::Hello {
+        role: Role::Participant,
+        token: None,
+        client_name: "again".into(),
+    })
+    .await
+    .unwrap();
+    expect_error(&mut p, ErrorCode::AlreadyJoined).await;
+
+    // A participant may not control the session.
+    p.send(ClientMessage::Control {
+        command: ControlCommand::SetParticipantStatus {
+            text: "hijack".into(),
+        },
+    })
+    .await
+    .unwrap();
+    expect_error(&mut p, ErrorCode::PermissionDenied).await;
+    p.ping(3).await.unwrap();
+
+    // The session survived: the experimenter still controls it and the participant obeys.
+    exp.send(ClientMessage::Control {
+        command: ControlCommand::SetParticipantStatus {
+            text: "Relax".into(),
+        },
+    })
+    .await
+    .unwrap();
+    let shown = p
+        .recv_until(|m| matches!(m, ServerMessage::ShowStatus { .. }))
+        .await
+        .unwrap();
+    assert!(matches!(shown.msg, ServerMessage::ShowStatus { ref text, .. } if text == "Relax"));
+
+    // And the dashboard log pane heard about the refusals.
+    let warn = exp
+        .recv_until(|m| matches!(m, ServerMessage::Log { level: LogLevel::Warn, text } if text.contains("permission") || text.contains("control")))
+        .await
+        .unwrap();
+    assert!(matches!(warn.msg, ServerMessage::Log { .. }));
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test]
+async fn messages_before_hello_are_refused_but_hello_still_works() {
+    let server = TestServer::start().await.unwrap();
+    let mut c = WsClient::connect(&server.ws_url()).await.unwrap();
+    c.send(ClientMessage::ClockPing {
+        seq: 1,
+        t_client_tx_us: 0,
+    })
+    .await
+    .unwrap();
+    let m = expect_error(&mut c, ErrorCode::NotJoined).await;
+    assert!(m.contains("clock_ping"), "{m}");
+    c.send(ClientMessage::Hello {
+        role: Role::Participant,
+        token: None,
+        client_name: "late".into(),
+    })
+    .await
+    .unwrap();
+    c.recv_until(|m| matches!(m, ServerMessage::Welcome { .. }))
+        .await
+        .unwrap();
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test]
+async fn experimenter_needs_the_token() {
+    let server = TestServer::start().await.unwrap();
+    for token in [None, Some("wrong-token-0123456789")] {
+        let mut c = WsClient::connect(&server.ws_url()).await.unwrap();
+        c.send(ClientMessage::Hello {
+            role: Role::Experimenter,
+            token: token.map(str::to_owned),
+            client_name: "intruder".into(),
+        })
+        .await
+        .unwrap();
+        expect_error(&mut c, ErrorCode::Unauthorized).await;
+        assert_eq!(c.recv_close().await.unwrap(), Some(1008));
+    }
+    // Nobody joined.
+    assert!(server.handle().hub().snapshot().is_empty());
+    WsClient::join(&server.ws_url(), Role::Experimenter, Some(TEST_TOKEN))
+        .await
+        .unwrap();
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test]
+async fn foreign_origins_are_refused_own_origin_accepted() {
+    let server = TestServer::start().await.unwrap();
+    let mut req = server.ws_url().into_client_request().unwrap();
+    req.headers_mut()
+        .insert("origin", "http://evil.example".parse().unwrap());
+    let err = tokio_tungstenite::connect_async(req).await.unwrap_err();
+    match err {
+        tokio_tungstenite::tungstenite::Error::Http(resp) => assert_eq!(resp.status(), 403),
+        other => panic!("expected an HTTP 403, got {other}"),
+    }
+    let own = format!("http://127.0.0.1:{}", server.addr().port());
+    let mut req = server.ws_url().into_client_request().unwrap();
+    req.headers_mut().insert("origin", own.parse().unwrap());
+    tokio_tungstenite::connect_async(req).await.unwrap();
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test]
+async fn clock_pong_stamps_are_ordered_and_on_the_server_clock() {
+    let server = TestServer::start().await.unwrap();
+    let (mut c, welcome) = WsClient::join(&server.ws_url(), Role::Participant, None)
+        .await
+        .unwrap();
+    let mut last = welcome.t_server_us;
+    for seq in 0..20 {
+        let before = server.handle().hub().now_us();
+        let pong = c.ping(seq).await.unwrap();
+        let after = server.handle().hub().now_us();
+        let ServerMessage::ClockPong {
+            t_server_rx_us,
+            t_server_tx_us,
+            ..
+        } = pong.msg
+        else {
+            unreachable!()
+        };
+        assert!(
+            before <= t_server_rx_us && t_server_rx_us <= t_server_tx_us && t_server_tx_us <= after
+        );
+        assert_eq!(t_server_tx_us, pong.t_server_us);
+        assert!(pong.t_server_us >= last);
+        last = pong.t_server_us;
+    }
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test]
+async fn shutdown_says_goodbye_and_closes() {
+    let server = TestServer::start().await.unwrap();
+    let (mut c, _) = WsClient::join(&server.ws_url(), Role::Participant, None)
+        .await
+        .unwrap();
+    let stopping = tokio::spawn(server.shutdown());
+    c.recv_until(|m| matches!(m, ServerMessage::Goodbye { .. }))
+        .await
+        .unwrap();
+    assert_eq!(c.recv_close().await.unwrap(), Some(1001));
+    stopping.await.unwrap().unwrap();
+}

@@ -1,0 +1,128 @@
+//! The `noir` binary as a user runs it: help, bad configuration, serving, SIGTERM.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn noir() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_noir"));
+    c.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    // The tests' own environment must not leak NOIR_* overrides in.
+    for (k, _) in std::env::vars() {
+        if k.starts_with("NOIR_") {
+            c.env_remove(k);
+        }
+    }
+    c
+}
+
+#[test]
+fn help_documents_every_subcommand() {
+    let out = noir().arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    for sub in ["serve", "check-config"] {
+        assert!(text.contains(sub), "{text}");
+    }
+    let out = noir().args(["serve", "--help"]).output().unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("--config") && text.contains("SIGTERM"),
+        "{text}"
+    );
+}
+
+/// Run `noir serve` with a bad config; it must fail at once with one line on stderr.
+fn fails_with(cmd: &mut Command, needles: &[&str]) {
+    let out = cmd.output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in {err:?}");
+    }
+}
+
+#[test]
+fn bad_config_fails_at_start_naming_the_key() {
+    let dir = std::env::temp_dir().join(format!("noir-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let unknown = dir.join("unknown.toml");
+    std::fs::write(&unknown, "[server]\nprot = 80\n").unwrap();
+    fails_with(
+        noir().args(["serve", "--config"]).arg(&unknown),
+        &["prot", "unknown.toml"],
+    );
+
+    let typed = dir.join("typed.toml");
+    std::fs::write(&typed, "[server]\nport = \"eighty\"\n").unwrap();
+    fails_with(
+        noir().args(["serve", "--config"]).arg(&typed),
+        &["server.port", "typed.toml"],
+    );
+
+    let syntax = dir.join("syntax.toml");
+    std::fs::write(&syntax, "[server\nport = 1\n").unwrap();
+    fails_with(
+        noir().args(["serve", "--config"]).arg(&syntax),
+        &["syntax.toml", "line 1"],
+    );
+
+    fails_with(
+        noir().args(["serve"]).env("NOIR_SERVER__BIND", "not-an-ip"),
+        &["server.bind", "NOIR_SERVER__BIND"],
+    );
+    fails_with(
+        noir()
+            .args(["serve", "--port", "0"])
+            .env("NOIR_SERVER__STATIC_DIR", "/nonexistent"),
+        &["server.static_dir", "/nonexistent"],
+    );
+    fails_with(
+        noir().args(["serve", "--config", "/nonexistent/x.toml"]),
+        &["/nonexistent/x.toml"],
+    );
+}
+
+#[test]
+fn serve_prints_urls_and_stops_cleanly_on_sigterm() {
+    let mut child = noir()
+        .args(["serve", "--port", "0"])
+        .env("NOIR_LOG__FILTER", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut printed = Vec::new();
+    for _ in 0..4 {
+        printed.push(lines.next().unwrap().unwrap());
+    }
+    let text = printed.join("\n");
+    assert!(text.contains("/participant"), "{text}");
+    assert!(text.contains("/experimenter#token="), "{text}");
+    let token_line = printed
+        .iter()
+        .find(|l| l.contains("experimenter token:"))
+        .unwrap();
+    let token = token_line.rsplit(' ').next().unwrap();
+    assert_eq!(token.len(), 32, "{token_line}");
+    assert!(text.contains(&format!("#token={token}")));
+
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(status.success(), "{status}");
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "noir did not stop within 10 s of SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
