@@ -1,6 +1,8 @@
 //! Every bad-input rule, over a real socket against the real server: the offending frame gets a
 //! typed error on that socket, the connection and the session carry on, the dashboard hears of it.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
+
 use noir_e2e::{TEST_TOKEN, TestServer, WsClient, init_test_logging};
 use noir_protocol::{
     ClientMessage, ControlCommand, ErrorCode, LogLevel, MAX_MESSAGE_BYTES, Role, ServerMessage,

@@ -2,6 +2,8 @@
 //! lists the participant, the clocks agree, the canvas shows the fixation cross, control reaches
 //! the participant, and pages reconnect on their own.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
+
 use std::time::{Duration, Instant};
 
 use fantoccini::Locator;

@@ -1,5 +1,7 @@
 //! The `noir` binary as a user runs it: help, bad configuration, serving, SIGTERM.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
+
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

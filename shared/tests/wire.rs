@@ -2,6 +2,8 @@
 //! commit may no longer understand this one: accept it (`cargo insta accept`) only together with a
 //! protocol version bump or a deliberate, compatible change.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
+
 use noir_protocol::clock::ClockEstimate;
 use noir_protocol::*;
 
