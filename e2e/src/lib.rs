@@ -177,7 +177,14 @@ impl WsClient {
                 .await
                 .context("no close within the timeout")?;
             match frame {
-                Some(Ok(Message::Close(frame))) => return Ok(frame.map(|f| u16::from(f.code))),
+                Some(Ok(Message::Close(frame))) => {
+                    // Reading on sends our close reply, completing the handshake.
+                    while let Ok(Some(Ok(_))) =
+                        tokio::time::timeout(FRAME_TIMEOUT, self.socket.next()).await
+                    {
+                    }
+                    return Ok(frame.map(|f| u16::from(f.code)));
+                }
                 Some(Ok(_)) => continue,
                 Some(Err(_)) | None => return Ok(None),
             }
@@ -245,6 +252,8 @@ impl Browser {
             use std::os::unix::process::CommandExt as _;
             Command::new(&chromedriver)
                 .arg(format!("--port={port}"))
+                // Chromium's own stderr (console lines included) through chromedriver's.
+                .arg("--enable-chrome-logs")
                 .stdout(Stdio::null())
                 .stderr(Stdio::piped())
                 // Its own process group, so Drop can end Chromium's processes with it.
@@ -258,7 +267,11 @@ impl Browser {
                 .spawn(move || {
                     for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                         // Chromium's --enable-logging=stderr prints page console lines as CONSOLE(...).
-                        if line.contains("CONSOLE") || line.contains("ERROR") {
+                        // Page console lines, and Chromium's own errors except its D-Bus noise
+                        // (these machines run no system bus).
+                        if line.contains(":CONSOLE")
+                            || (line.contains(":ERROR:") && !line.contains("dbus"))
+                        {
                             forward_browser_line(&line);
                         }
                     }
@@ -280,6 +293,8 @@ impl Browser {
                     "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
                     "--disable-backgrounding-occluded-windows",
                     "--enable-logging=stderr", "--v=0",
+                    // WebGL2 on SwiftShader (no GPU here) without the deprecation fallback.
+                    "--enable-unsafe-swiftshader",
                 ],
             }),
         );

@@ -215,13 +215,17 @@ async fn clock_pong_stamps_are_ordered_and_on_the_server_clock() {
 #[tokio::test]
 async fn shutdown_says_goodbye_and_closes() {
     let server = TestServer::start().await.unwrap();
-    let (mut c, _) = WsClient::join(&server.ws_url(), Role::Participant, None)
+    let url = server.ws_url();
+    let (mut p, _) = WsClient::join(&url, Role::Participant, None).await.unwrap();
+    let (mut e, _) = WsClient::join(&url, Role::Experimenter, Some(TEST_TOKEN))
         .await
         .unwrap();
     let stopping = tokio::spawn(server.shutdown());
-    c.recv_until(|m| matches!(m, ServerMessage::Goodbye { .. }))
-        .await
-        .unwrap();
-    assert_eq!(c.recv_close().await.unwrap(), Some(1001));
+    for c in [&mut p, &mut e] {
+        c.recv_until(|m| matches!(m, ServerMessage::Goodbye { .. }))
+            .await
+            .unwrap();
+        assert_eq!(c.recv_close().await.unwrap(), Some(1001));
+    }
     stopping.await.unwrap().unwrap();
 }

@@ -26,6 +26,8 @@ pub const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
 const DASHBOARD_MIN_INTERVAL: Duration = Duration::from_millis(100);
 /// And at least one a second, so `last_seen` stays fresh.
 const DASHBOARD_MAX_INTERVAL: Duration = Duration::from_secs(1);
+/// How long to wait for the peer's close reply after sending ours.
+const CLOSE_DRAIN: Duration = Duration::from_secs(2);
 /// Close codes (RFC 6455 7.4).
 const CLOSE_GOING_AWAY: u16 = 1001;
 const CLOSE_POLICY: u16 = 1008;
@@ -49,27 +51,41 @@ where
     };
     let mut shutdown = hub.subscribe_shutdown();
     let hello_deadline = Instant::now() + HELLO_TIMEOUT;
+    // Once we have asked to close, keep reading (and ignoring) until the peer's close reply: a
+    // socket dropped with unread data is reset, and the peer would lose our goodbye and close.
+    let mut closing: Option<Instant> = None;
     loop {
         let next = tokio::select! {
             biased;
-            () = stopping(&mut shutdown) => break,
-            () = tokio::time::sleep_until(hello_deadline), if conn.joined.is_none() => {
+            () = stopping(&mut shutdown), if closing.is_none() => {
+                // The writer sends the goodbye and the close frame.
+                closing = Some(Instant::now() + CLOSE_DRAIN);
+                continue;
+            }
+            () = sleep_until_opt(closing) => break,
+            () = tokio::time::sleep_until(hello_deadline), if conn.joined.is_none() && closing.is_none() => {
                 conn.refuse(ErrorCode::NotJoined, "no hello within 10 s".into()).await;
                 conn.close(CLOSE_POLICY, "no hello").await;
-                break;
+                closing = Some(Instant::now() + CLOSE_DRAIN);
+                continue;
             }
             next = stream.next() => next,
         };
         // t1 of the clock exchange: as soon as the frame is read, before any decoding.
         let t_rx_us = hub.now_us();
-        let flow = match next {
+        let frame = match next {
             None => break,
             Some(Err(e)) => {
                 tracing::debug!(peer = %conn.peer, "websocket read ended: {e}");
                 break;
             }
-            Some(Ok(Message::Text(text))) => conn.on_text(text.as_str(), t_rx_us).await,
-            Some(Ok(Message::Binary(bytes))) => {
+            Some(Ok(Message::Close(_))) => break,
+            Some(Ok(_)) if closing.is_some() => continue,
+            Some(Ok(frame)) => frame,
+        };
+        let flow = match frame {
+            Message::Text(text) => conn.on_text(text.as_str(), t_rx_us).await,
+            Message::Binary(bytes) => {
                 let message = format!(
                     "binary frames ({} bytes) are not part of the protocol; send JSON text",
                     bytes.len()
@@ -77,12 +93,11 @@ where
                 conn.refuse(ErrorCode::BinaryUnsupported, message).await;
                 Flow::Continue
             }
-            // tungstenite answers pings itself.
-            Some(Ok(Message::Ping(_) | Message::Pong(_))) => Flow::Continue,
-            Some(Ok(Message::Close(_))) => break,
+            // tungstenite answers pings itself; Close was handled above.
+            Message::Ping(_) | Message::Pong(_) | Message::Close(_) => Flow::Continue,
         };
         if matches!(flow, Flow::Stop) {
-            break;
+            closing = Some(Instant::now() + CLOSE_DRAIN);
         }
     }
     if let Some((client_id, role)) = conn.joined {
@@ -310,6 +325,13 @@ fn role_name(role: Role) -> &'static str {
     match role {
         Role::Participant => "participant",
         Role::Experimenter => "experimenter",
+    }
+}
+
+async fn sleep_until_opt(deadline: Option<Instant>) {
+    match deadline {
+        Some(deadline) => tokio::time::sleep_until(deadline).await,
+        None => std::future::pending().await,
     }
 }
 
