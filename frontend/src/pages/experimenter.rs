@@ -1,0 +1,261 @@
+//! The experimenter dashboard: connection and server clock, every client the server knows, the
+//! session log, and the participant status control.
+
+use std::time::Duration;
+
+use leptos::prelude::*;
+use noir_protocol::{
+    ClientMessage, ClientSummary, ControlCommand, LogLevel, Role, ServerEvent, ServerMessage,
+};
+
+use crate::browser;
+use crate::format::{self, ClientRow};
+use crate::link::LinkConfig;
+use crate::route;
+use crate::state::LogLines;
+use crate::ws::WsClient;
+
+/// How often the server-time readout refreshes.
+const CLOCK_REFRESH: Duration = Duration::from_millis(100);
+
+#[component]
+pub fn ExperimenterPage() -> impl IntoView {
+    let token = browser::window()
+        .and_then(|w| w.location().hash().ok())
+        .and_then(|hash| route::token_from_fragment(&hash));
+    if token.is_none() {
+        browser::warn("no #token=… in the URL; the server will refuse the dashboard");
+    }
+
+    let clients = RwSignal::new(Vec::<ClientSummary>::new());
+    let log = RwSignal::new(LogLines::default());
+    let log_ref = NodeRef::<leptos::html::Div>::new();
+    let saw_dashboard = std::cell::Cell::new(false);
+    let on_event = move |event: &ServerEvent| {
+        let t = event.t_server_us;
+        match &event.msg {
+            ServerMessage::Dashboard { clients: latest } => {
+                clients.set(latest.clone());
+                if !saw_dashboard.replace(true) {
+                    // The view updates in a microtask; a zero timeout runs after it (and, unlike
+                    // requestAnimationFrame, also in a background tab).
+                    set_timeout(|| browser::set_body_data("noirReady", "1"), Duration::ZERO);
+                }
+            }
+            ServerMessage::Log { level, text } => push_log(log, log_ref, t, *level, text.clone()),
+            ServerMessage::Error { code, message } => {
+                push_log(
+                    log,
+                    log_ref,
+                    t,
+                    LogLevel::Error,
+                    format!("{code:?}: {message}"),
+                );
+            }
+            ServerMessage::Goodbye { reason } => {
+                push_log(
+                    log,
+                    log_ref,
+                    t,
+                    LogLevel::Warn,
+                    format!("server said goodbye: {reason}"),
+                );
+            }
+            ServerMessage::Welcome {
+                client_id,
+                server_run_id,
+                ..
+            } => push_log(
+                log,
+                log_ref,
+                t,
+                LogLevel::Info,
+                format!("joined as client {client_id} (server run {server_run_id})"),
+            ),
+            ServerMessage::ClockPong { .. } | ServerMessage::ShowStatus { .. } => {}
+        }
+    };
+    let client = WsClient::connect(
+        LinkConfig::new(
+            Role::Experimenter,
+            token,
+            "experimenter dashboard",
+            browser::clock_resolution_us(),
+        ),
+        on_event,
+    );
+    super::mirror_connection(&client);
+
+    let clock = client.clock();
+    Effect::new(move |_| {
+        if let Some(estimate) = clock.get() {
+            browser::set_body_data("clockUncertaintyUs", &estimate.uncertainty_us.to_string());
+        }
+    });
+
+    // Server time = performance.now() + offset, refreshed continuously.
+    let now_server_us = RwSignal::new(None::<i64>);
+    {
+        let client = client.clone();
+        set_interval(
+            move || {
+                let now = client
+                    .estimate_now()
+                    .map(|e| e.server_from_client_us(browser::now_us()));
+                now_server_us.set(now);
+            },
+            CLOCK_REFRESH,
+        );
+    }
+
+    let status_text = RwSignal::new(String::new());
+    let send_status = {
+        let client = client.clone();
+        move || {
+            let text = status_text.get_untracked();
+            browser::log(&format!("setting participant status to {text:?}"));
+            client.send(ClientMessage::Control {
+                command: ControlCommand::SetParticipantStatus { text },
+            });
+        }
+    };
+    let send_on_enter = send_status.clone();
+
+    view! {
+        <header class="bar">
+            <h1>"NOIR experimenter"</h1>
+            <super::ConnectionIndicator status=client.status() />
+            <div id="server-time" title="server clock (performance.now() + estimated offset)">
+                "server time "
+                <span class="value">
+                    {move || now_server_us.get().map_or_else(|| format::UNKNOWN.to_owned(), format::server_clock)}
+                </span>
+                " "
+                <span class="uncertainty">
+                    {move || clock.get().map(|e| format::plus_minus_ms(e.uncertainty_us)).unwrap_or_default()}
+                </span>
+            </div>
+        </header>
+        <main>
+            <section class="control">
+                <label for="status-text">"Participant status"</label>
+                <input
+                    id="status-text"
+                    type="text"
+                    placeholder="text for the participant's status line"
+                    prop:value=move || status_text.get()
+                    on:input=move |ev| status_text.set(event_target_value(&ev))
+                    on:keydown=move |ev: leptos::ev::KeyboardEvent| {
+                        if ev.key() == "Enter" {
+                            send_on_enter();
+                        }
+                    }
+                />
+                <button id="send-status" on:click=move |_| send_status()>"Send status"</button>
+            </section>
+            <section class="clients">
+                <table id="clients">
+                    <thead>
+                        <tr>
+                            <th>"id"</th>
+                            <th>"role"</th>
+                            <th>"name"</th>
+                            <th>"state"</th>
+                            <th>"clock offset"</th>
+                            <th>"uncertainty"</th>
+                            <th>"rtt"</th>
+                            <th>"renderer"</th>
+                            <th>"frames"</th>
+                            <th>"hidden"</th>
+                            <th>"last seen"</th>
+                        </tr>
+                    </thead>
+                    <tbody>
+                        {move || {
+                            clients
+                                .get()
+                                .iter()
+                                .map(|c| client_row(c, now_server_us))
+                                .collect_view()
+                        }}
+                    </tbody>
+                </table>
+            </section>
+            <section class="log">
+                <h2>"Log"</h2>
+                <div id="log" node_ref=log_ref>
+                    <For
+                        each=move || log.with(|l| l.lines().cloned().collect::<Vec<_>>())
+                        key=|line| line.id
+                        children=move |line| {
+                            let level = format::log_level_name(line.level);
+                            view! {
+                                <div class=format!("line {level}") data-level=level>
+                                    <span class="t">{format::server_clock(line.t_server_us)}</span>
+                                    " "
+                                    <span class="text">{line.text}</span>
+                                </div>
+                            }
+                        }
+                    />
+                </div>
+            </section>
+        </main>
+    }
+}
+
+fn client_row(c: &ClientSummary, now_server_us: RwSignal<Option<i64>>) -> impl IntoView + use<> {
+    let row = ClientRow::new(c);
+    let client_id = row.client_id.clone();
+    let last_seen_us = c.last_seen_us;
+    let connected = c.state == noir_protocol::ConnectionState::Connected;
+    view! {
+        <tr
+            class="client"
+            data-client-id=client_id
+            data-role=row.role
+            data-state=row.state
+            data-offset-us=row.offset_us
+            data-uncertainty-us=row.uncertainty_us
+            data-rtt-us=row.rtt_us
+        >
+            <td class="id">{row.client_id}</td>
+            <td class="role">{row.role}</td>
+            <td class="name">{row.name}</td>
+            <td class=if connected { "state ok" } else { "state gone" }>{row.state}</td>
+            <td class="num">{row.offset}</td>
+            <td class="num">{row.uncertainty}</td>
+            <td class="num">{row.rtt}</td>
+            <td>{row.backend}</td>
+            <td class="num">{row.frames}</td>
+            <td>{row.hidden}</td>
+            <td class="num">
+                {move || match now_server_us.get() {
+                    Some(now) => format::ago(now, last_seen_us),
+                    None => format::server_clock(last_seen_us),
+                }}
+            </td>
+        </tr>
+    }
+}
+
+/// Append a log line, keeping the pane scrolled to the bottom if it was there.
+fn push_log(
+    log: RwSignal<LogLines>,
+    log_ref: NodeRef<leptos::html::Div>,
+    t_server_us: i64,
+    level: LogLevel,
+    text: String,
+) {
+    let pinned = log_ref
+        .get_untracked()
+        .is_none_or(|pane| pane.scroll_height() - pane.scroll_top() - pane.client_height() < 8);
+    log.update(|l| l.push(t_server_us, level, text));
+    if pinned {
+        request_animation_frame(move || {
+            if let Some(pane) = log_ref.get_untracked() {
+                pane.set_scroll_top(pane.scroll_height());
+            }
+        });
+    }
+}

@@ -1,0 +1,391 @@
+//! The wgpu side: adapter and surface on a canvas, one pipeline, one draw per frame.
+
+use std::sync::Arc;
+
+use wasm_bindgen::JsCast;
+use web_sys::HtmlCanvasElement;
+
+use super::scene::{self, Scene};
+
+const FIXATION_WGSL: &str = include_str!("shaders/fixation.wgsl");
+
+/// Which browser graphics API the renderer ended up on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    WebGpu,
+    WebGl2,
+}
+
+impl Backend {
+    /// `"webgpu"` or `"webgl2"`, as the protocol's `RendererInfo` and the DOM hooks spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::WebGpu => "webgpu",
+            Backend::WebGl2 => "webgl2",
+        }
+    }
+}
+
+/// Why the renderer could not start or draw.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("no {backend} adapter: {reason}")]
+    NoAdapter {
+        backend: &'static str,
+        reason: String,
+    },
+    #[error("cannot create a {backend} surface on the canvas: {reason}")]
+    Surface {
+        backend: &'static str,
+        reason: String,
+    },
+    #[error("cannot open the {backend} device: {reason}")]
+    Device {
+        backend: &'static str,
+        reason: String,
+    },
+    #[error("the surface does not fit the adapter (no supported configuration)")]
+    NoSurfaceConfig,
+    #[error("cannot replace the canvas for the WebGL2 fallback: {reason}")]
+    Canvas { reason: String },
+    #[error("the surface reported a validation error")]
+    Validation,
+}
+
+/// What happened to one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameOutcome {
+    /// Drawn and handed to the compositor.
+    Presented,
+    /// Not drawn (surface busy, occluded or just reconfigured); try again next frame.
+    Skipped,
+}
+
+/// Draws [`Scene`]s on one canvas.
+#[derive(Debug)]
+pub struct Renderer {
+    backend: Backend,
+    adapter_name: String,
+    canvas: HtmlCanvasElement,
+    surface: wgpu::Surface<'static>,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    config: wgpu::SurfaceConfiguration,
+    max_dimension_px: u32,
+    pipeline: wgpu::RenderPipeline,
+    uniforms: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
+    device_pixel_ratio: f64,
+}
+
+impl Renderer {
+    /// Start on `canvas`: WebGPU if the browser offers an adapter, else WebGL2. If WebGPU fails
+    /// after taking the canvas, the canvas is replaced by a fresh copy (a canvas keeps its first
+    /// context type) and WebGL2 is tried on that; [`Renderer::canvas`] is the one in use.
+    pub async fn new(canvas: HtmlCanvasElement) -> Result<Renderer, RenderError> {
+        if wgpu::util::is_browser_webgpu_supported().await {
+            match Self::with_backend(canvas.clone(), Backend::WebGpu).await {
+                Ok(renderer) => return Ok(renderer),
+                Err(e) => {
+                    crate::browser::warn(&format!(
+                        "WebGPU unavailable, falling back to WebGL2: {e}"
+                    ));
+                    let fresh = replace_canvas(&canvas)?;
+                    return Self::with_backend(fresh, Backend::WebGl2).await;
+                }
+            }
+        }
+        Self::with_backend(canvas, Backend::WebGl2).await
+    }
+
+    async fn with_backend(
+        canvas: HtmlCanvasElement,
+        backend: Backend,
+    ) -> Result<Renderer, RenderError> {
+        let name = backend.name();
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = match backend {
+            Backend::WebGpu => wgpu::Backends::BROWSER_WEBGPU,
+            Backend::WebGl2 => wgpu::Backends::GL,
+        };
+        let instance = wgpu::Instance::new(desc);
+        let surface = instance
+            .create_surface(wgpu::SurfaceTarget::Canvas(canvas.clone()))
+            .map_err(|e| RenderError::Surface {
+                backend: name,
+                reason: e.to_string(),
+            })?;
+        let adapter = instance
+            .request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                compatible_surface: Some(&surface),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| RenderError::NoAdapter {
+                backend: name,
+                reason: e.to_string(),
+            })?;
+        let info = adapter.get_info();
+        // Browsers may hide the adapter's identity (WebGPU's description is often empty).
+        let adapter_name = [
+            info.name.as_str(),
+            info.driver.as_str(),
+            info.driver_info.as_str(),
+        ]
+        .into_iter()
+        .find(|s| !s.is_empty())
+        .map_or_else(
+            || match info.device_type {
+                wgpu::DeviceType::Cpu => "unnamed software adapter".to_owned(),
+                _ => "unnamed adapter".to_owned(),
+            },
+            str::to_owned,
+        );
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("noir stimulus"),
+                required_limits: wgpu::Limits::downlevel_webgl2_defaults()
+                    .using_resolution(adapter.limits()),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| RenderError::Device {
+                backend: name,
+                reason: e.to_string(),
+            })?;
+        device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
+            crate::browser::error(&format!("wgpu: {e}"));
+        }));
+        device.set_device_lost_callback(|reason, message| match reason {
+            // Our own doing (the page is going away).
+            wgpu::DeviceLostReason::Destroyed => {
+                crate::browser::log(&format!("graphics device destroyed: {message}"))
+            }
+            _ => crate::browser::error(&format!("graphics device lost ({reason:?}): {message}")),
+        });
+
+        let (width_px, height_px) = (canvas.width().max(1), canvas.height().max(1));
+        let mut config = surface
+            .get_default_config(&adapter, width_px, height_px)
+            .ok_or(RenderError::NoSurfaceConfig)?;
+        let caps = surface.get_capabilities(&adapter);
+        // A plain UNORM target: colours are given in sRGB already, and on WebGL2 an sRGB target
+        // costs wgpu an extra full-screen pass per frame to present.
+        if let Some(format) = caps.formats.iter().copied().find(|f| !f.is_srgb()) {
+            config.format = format;
+        }
+        if caps.alpha_modes.contains(&wgpu::CompositeAlphaMode::Opaque) {
+            config.alpha_mode = wgpu::CompositeAlphaMode::Opaque;
+        }
+        config.present_mode = wgpu::PresentMode::Fifo;
+        surface.configure(&device, &config);
+
+        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("fixation.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(FIXATION_WGSL.into()),
+        });
+        let bind_group_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("fixation uniforms"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            }],
+        });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("fixation"),
+            bind_group_layouts: &[Some(&bind_group_layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("fixation"),
+            layout: Some(&layout),
+            vertex: wgpu::VertexState {
+                module: &shader,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: None,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &shader,
+                entry_point: Some("fs_main"),
+                compilation_options: Default::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: config.format,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let uniforms = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("fixation uniforms"),
+            size: scene::UNIFORM_BYTES as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("fixation uniforms"),
+            layout: &bind_group_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniforms.as_entire_binding(),
+            }],
+        });
+        let max_dimension_px = device.limits().max_texture_dimension_2d;
+        crate::browser::log(&format!(
+            "renderer up: {name} on {adapter_name:?}, surface format {:?}",
+            config.format
+        ));
+        Ok(Renderer {
+            backend,
+            adapter_name,
+            canvas,
+            surface,
+            device,
+            queue,
+            config,
+            max_dimension_px,
+            pipeline,
+            uniforms,
+            bind_group,
+            device_pixel_ratio: 1.0,
+        })
+    }
+
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
+    /// The adapter's name as the browser reports it.
+    pub fn adapter_name(&self) -> &str {
+        &self.adapter_name
+    }
+
+    /// The canvas being drawn on (a replacement of the original after a WebGPU fallback).
+    pub fn canvas(&self) -> &HtmlCanvasElement {
+        &self.canvas
+    }
+
+    /// Backing size in device pixels.
+    pub fn size_px(&self) -> (u32, u32) {
+        (self.config.width, self.config.height)
+    }
+
+    pub fn device_pixel_ratio(&self) -> f64 {
+        self.device_pixel_ratio
+    }
+
+    /// Follow the canvas's CSS size: backing store = CSS size × `device_pixel_ratio`, clamped to
+    /// what the device supports. Cheap when nothing changed.
+    pub fn fit(&mut self, css_width: f64, css_height: f64, device_pixel_ratio: f64) {
+        let to_px = |css: f64| -> u32 {
+            let px = (css * device_pixel_ratio).round();
+            if px.is_finite() && px >= 1.0 {
+                (px as u32).min(self.max_dimension_px)
+            } else {
+                1
+            }
+        };
+        let (width_px, height_px) = (to_px(css_width), to_px(css_height));
+        self.device_pixel_ratio = device_pixel_ratio;
+        if (width_px, height_px) == (self.config.width, self.config.height) {
+            return;
+        }
+        self.canvas.set_width(width_px);
+        self.canvas.set_height(height_px);
+        self.config.width = width_px;
+        self.config.height = height_px;
+        self.surface.configure(&self.device, &self.config);
+    }
+
+    /// Draw one frame of `scene`.
+    pub fn render(&mut self, scene: &Scene) -> Result<FrameOutcome, RenderError> {
+        let frame = match self.surface.get_current_texture() {
+            wgpu::CurrentSurfaceTexture::Success(frame)
+            | wgpu::CurrentSurfaceTexture::Suboptimal(frame) => frame,
+            wgpu::CurrentSurfaceTexture::Timeout | wgpu::CurrentSurfaceTexture::Occluded => {
+                return Ok(FrameOutcome::Skipped);
+            }
+            wgpu::CurrentSurfaceTexture::Outdated | wgpu::CurrentSurfaceTexture::Lost => {
+                self.surface.configure(&self.device, &self.config);
+                return Ok(FrameOutcome::Skipped);
+            }
+            wgpu::CurrentSurfaceTexture::Validation => return Err(RenderError::Validation),
+        };
+        let target_is_srgb = self.config.format.is_srgb();
+        let view = frame
+            .texture
+            .create_view(&wgpu::TextureViewDescriptor::default());
+        let [r, g, b] = scene.background.for_target(target_is_srgb);
+        let (width_px, height_px) = (self.config.width, self.config.height);
+        if let Some(fixation) = &scene.fixation {
+            let rects =
+                scene::fixation_rects(fixation, width_px, height_px, self.device_pixel_ratio);
+            let bytes = scene::uniform_bytes(
+                width_px,
+                height_px,
+                &rects,
+                fixation.color.for_target(target_is_srgb),
+            );
+            self.queue.write_buffer(&self.uniforms, 0, &bytes);
+        }
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("frame"),
+            });
+        {
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("stimulus"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a: 1.0 }),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: None,
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            if scene.fixation.is_some() {
+                pass.set_pipeline(&self.pipeline);
+                pass.set_bind_group(0, &self.bind_group, &[]);
+                pass.draw(0..12, 0..1);
+            }
+        }
+        self.queue.submit([encoder.finish()]);
+        self.queue.present(frame);
+        Ok(FrameOutcome::Presented)
+    }
+}
+
+/// Put a fresh copy of `canvas` (same id, classes, style) in its place and return it.
+fn replace_canvas(canvas: &HtmlCanvasElement) -> Result<HtmlCanvasElement, RenderError> {
+    let fail = |e: wasm_bindgen::JsValue| RenderError::Canvas {
+        reason: crate::browser::describe(&e),
+    };
+    let fresh = canvas
+        .clone_node()
+        .map_err(fail)?
+        .dyn_into::<HtmlCanvasElement>()
+        .map_err(|_| RenderError::Canvas {
+            reason: "clone is not a canvas".into(),
+        })?;
+    canvas.replace_with_with_node_1(&fresh).map_err(fail)?;
+    Ok(fresh)
+}

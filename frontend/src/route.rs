@@ -1,0 +1,131 @@
+//! What the page's URL means: which page to mount, the experimenter token, the websocket URL.
+
+/// The two pages the one `index.html` can become.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Page {
+    Participant,
+    Experimenter,
+}
+
+impl Page {
+    /// `/` and `/participant` are the participant page, `/experimenter` the dashboard; a trailing
+    /// slash or `index.html` is tolerated. Anything else is `None`.
+    pub fn from_pathname(pathname: &str) -> Option<Page> {
+        let path = pathname.strip_suffix("index.html").unwrap_or(pathname);
+        match path.trim_end_matches('/') {
+            "" | "/participant" => Some(Page::Participant),
+            "/experimenter" => Some(Page::Experimenter),
+            _ => None,
+        }
+    }
+
+    /// The value of `document.body.dataset.page`.
+    pub fn dataset_value(self) -> &'static str {
+        match self {
+            Page::Participant => "participant",
+            Page::Experimenter => "experimenter",
+        }
+    }
+}
+
+/// The `token` parameter of a URL fragment such as `#token=abc` (with or without the `#`, among
+/// other `&`-separated parameters, percent-encoded or not).
+pub fn token_from_fragment(fragment: &str) -> Option<String> {
+    let fragment = fragment.strip_prefix('#').unwrap_or(fragment);
+    fragment
+        .split('&')
+        .filter_map(|pair| pair.split_once('='))
+        .find(|(key, _)| *key == "token")
+        .map(|(_, value)| percent_decode(value))
+        .filter(|token| !token.is_empty())
+}
+
+/// Decode `%XX` escapes (and `+` as space); malformed escapes are kept as they are.
+pub fn percent_decode(s: &str) -> String {
+    let bytes = s.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        match bytes[i] {
+            b'%' if i + 2 < bytes.len() => {
+                let hex = std::str::from_utf8(&bytes[i + 1..i + 3]).ok();
+                match hex.and_then(|h| u8::from_str_radix(h, 16).ok()) {
+                    Some(b) => {
+                        out.push(b);
+                        i += 3;
+                        continue;
+                    }
+                    None => out.push(b'%'),
+                }
+            }
+            b'+' => out.push(b' '),
+            b => out.push(b),
+        }
+        i += 1;
+    }
+    String::from_utf8_lossy(&out).into_owned()
+}
+
+/// The websocket URL on the page's own host: `ws://` for an `http:` page, `wss://` for `https:`.
+pub fn ws_url(page_protocol: &str, host: &str) -> String {
+    let scheme = if page_protocol == "https:" {
+        "wss"
+    } else {
+        "ws"
+    };
+    format!("{scheme}://{host}{}", noir_protocol::WS_PATH)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pathnames_choose_the_page() {
+        for path in ["/", "", "/participant", "/participant/", "/index.html"] {
+            assert_eq!(Page::from_pathname(path), Some(Page::Participant), "{path}");
+        }
+        for path in [
+            "/experimenter",
+            "/experimenter/",
+            "/experimenter/index.html",
+        ] {
+            assert_eq!(
+                Page::from_pathname(path),
+                Some(Page::Experimenter),
+                "{path}"
+            );
+        }
+        assert_eq!(Page::from_pathname("/admin"), None);
+        assert_eq!(Page::Experimenter.dataset_value(), "experimenter");
+    }
+
+    #[test]
+    fn token_comes_from_the_fragment() {
+        assert_eq!(
+            token_from_fragment("#token=abc123").as_deref(),
+            Some("abc123")
+        );
+        assert_eq!(
+            token_from_fragment("x=1&token=a%2Fb").as_deref(),
+            Some("a/b")
+        );
+        assert_eq!(token_from_fragment("#token="), None);
+        assert_eq!(token_from_fragment(""), None);
+        assert_eq!(token_from_fragment("#tokens=abc"), None);
+    }
+
+    #[test]
+    fn percent_decoding_tolerates_garbage() {
+        assert_eq!(percent_decode("a%20b+c"), "a b c");
+        assert_eq!(percent_decode("100%"), "100%");
+        assert_eq!(percent_decode("%zz%4"), "%zz%4");
+        assert_eq!(percent_decode("%C3%A9"), "é");
+    }
+
+    #[test]
+    fn websocket_url_matches_the_page() {
+        assert_eq!(ws_url("http:", "127.0.0.1:8080"), "ws://127.0.0.1:8080/ws");
+        assert_eq!(ws_url("https:", "lab.example"), "wss://lab.example/ws");
+    }
+}
