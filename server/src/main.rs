@@ -100,13 +100,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 #[allow(clippy::print_stdout)]
 async fn serve(config: Config) -> anyhow::Result<()> {
+    // Listen for signals before announcing the URLs: whoever reads them may signal at once.
+    let stop = StopSignals::install()?;
     let handle = noir_server::start(&config).await?;
     println!("NOIR server listening on {}", handle.base_url());
     println!("  participant page:  {}", handle.participant_url());
     println!("  experimenter page: {}", handle.experimenter_url());
     println!("  experimenter token: {}", handle.experimenter_token());
     println!("Press Ctrl-C to stop.");
-    wait_for_signal().await?;
+    stop.wait().await;
     tracing::info!("shutting down");
     handle
         .shutdown()
@@ -116,12 +118,26 @@ async fn serve(config: Config) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn wait_for_signal() -> anyhow::Result<()> {
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-        .context("cannot listen for SIGTERM")?;
-    tokio::select! {
-        r = tokio::signal::ctrl_c() => r.context("cannot listen for SIGINT"),
-        _ = term.recv() => Ok(()),
+/// SIGINT and SIGTERM, registered up front.
+struct StopSignals {
+    interrupt: tokio::signal::unix::Signal,
+    terminate: tokio::signal::unix::Signal,
+}
+
+impl StopSignals {
+    fn install() -> anyhow::Result<Self> {
+        use tokio::signal::unix::{SignalKind, signal};
+        Ok(Self {
+            interrupt: signal(SignalKind::interrupt()).context("cannot listen for SIGINT")?,
+            terminate: signal(SignalKind::terminate()).context("cannot listen for SIGTERM")?,
+        })
+    }
+
+    async fn wait(mut self) {
+        tokio::select! {
+            _ = self.interrupt.recv() => {}
+            _ = self.terminate.recv() => {}
+        }
     }
 }
 
