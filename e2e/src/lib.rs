@@ -238,7 +238,23 @@ pub struct Browser {
 }
 
 impl Browser {
+    /// Chromium as TOOLCHAIN.md says works here: no WebGPU adapter, so pages use WebGL2.
     pub async fn launch() -> Result<Self> {
+        Self::launch_with(&[]).await
+    }
+
+    /// With a software WebGPU adapter (SwiftShader over Vulkan), so pages take the WebGPU path.
+    pub async fn launch_with_webgpu() -> Result<Self> {
+        Self::launch_with(&[
+            "--enable-unsafe-webgpu",
+            "--use-angle=swiftshader",
+            "--enable-features=Vulkan",
+        ])
+        .await
+    }
+
+    /// With extra Chromium arguments.
+    pub async fn launch_with(extra_args: &[&str]) -> Result<Self> {
         let chromium = find_program(&["/usr/bin/chromium", "chromium", "chromium-browser"])
             .context("Chromium not found: run scripts/setup (installs Debian's chromium)")?;
         let chromedriver = find_program(&["/usr/bin/chromedriver", "chromedriver"])
@@ -277,26 +293,35 @@ impl Browser {
                     }
                 })?;
         }
+        let mut args: Vec<String> = [
+            // From ../shared/TOOLCHAIN.md: what works as root on these machines.
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu-sandbox",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--window-size=1280,720",
+            // Two pages run side by side; neither may be throttled as a background one.
+            "--disable-background-timer-throttling",
+            "--disable-renderer-backgrounding",
+            "--disable-backgrounding-occluded-windows",
+            "--enable-logging=stderr",
+            "--v=0",
+            // WebGL2 on SwiftShader (no GPU here) without the deprecation fallback.
+            "--enable-unsafe-swiftshader",
+        ]
+        .iter()
+        .chain(extra_args)
+        .map(|a| (*a).to_owned())
+        .collect();
+        args.push(format!("--user-data-dir={}", profile_dir.display()));
         let mut caps = serde_json::Map::new();
         caps.insert(
             "goog:chromeOptions".into(),
-            serde_json::json!({
-                "binary": chromium,
-                "args": [
-                    // From ../shared/TOOLCHAIN.md: what works as root on these machines.
-                    "--headless", "--no-sandbox", "--disable-gpu-sandbox", "--disable-quic",
-                    "--no-first-run", "--disable-background-networking",
-                    "--disable-component-update", "--disable-sync",
-                    format!("--user-data-dir={}", profile_dir.display()),
-                    "--window-size=1280,720",
-                    // Two pages run side by side; neither may be throttled as a background one.
-                    "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
-                    "--disable-backgrounding-occluded-windows",
-                    "--enable-logging=stderr", "--v=0",
-                    // WebGL2 on SwiftShader (no GPU here) without the deprecation fallback.
-                    "--enable-unsafe-swiftshader",
-                ],
-            }),
+            serde_json::json!({ "binary": chromium, "args": args }),
         );
         let connector = hyper_util::client::legacy::connect::HttpConnector::new();
         let url = format!("http://127.0.0.1:{port}");

@@ -344,3 +344,52 @@ async fn pages_reconnect_after_a_server_restart() {
     b.quit().await.unwrap();
     server.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn participant_renders_with_webgpu_when_an_adapter_exists() {
+    require_frontend_bundle().unwrap();
+    let _one = ONE_BROWSER.lock().await;
+    init_test_logging();
+    let server = TestServer::start().await.unwrap();
+    let hub = std::sync::Arc::clone(server.handle().hub());
+    let b = Browser::launch_with_webgpu().await.unwrap();
+    b.client
+        .goto(&server.handle().participant_url())
+        .await
+        .unwrap();
+    let pid = as_str(
+        &b.wait_for("participant page connected", PAGE_CONNECTED, READY)
+            .await
+            .unwrap(),
+    );
+    assert_eq!(
+        b.eval("return document.body.dataset.backend")
+            .await
+            .unwrap(),
+        "webgpu"
+    );
+    // Frames are presented on the WebGPU surface. (Headless screenshots of a WebGPU canvas read
+    // no pixels on SwiftShader, see ../shared/TOOLCHAIN.md, so pixels are checked on WebGL2.)
+    let frames = |v: serde_json::Value| as_str(&v).parse::<u64>().unwrap_or(0);
+    let f0 = frames(
+        b.eval("return document.body.dataset.framesRendered")
+            .await
+            .unwrap(),
+    );
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let f1 = frames(
+        b.eval("return document.body.dataset.framesRendered")
+            .await
+            .unwrap(),
+    );
+    assert!(f1 >= f0 + 20, "only {} WebGPU frames in a second", f1 - f0);
+    let pid: u64 = pid.parse().unwrap();
+    let row = hub
+        .snapshot()
+        .into_iter()
+        .find(|r| r.client_id == pid)
+        .unwrap();
+    assert_eq!(row.renderer.map(|r| r.backend).as_deref(), Some("webgpu"));
+    b.quit().await.unwrap();
+    server.shutdown().await.unwrap();
+}
