@@ -110,10 +110,27 @@ async fn bad_frames_get_an_error_and_the_connection_survives() {
 
     // And the dashboard log pane heard about the refusals.
     let warn = exp
-        .recv_until(|m| matches!(m, ServerMessage::Log { level: LogLevel::Warn, text } if text.contains("permission") || text.contains("control")))
+        .recv_until(|m| matches!(m, ServerMessage::Log { level: LogLevel::Warn, text, .. } if text.contains("permission") || text.contains("control")))
         .await
         .unwrap();
     assert!(matches!(warn.msg, ServerMessage::Log { .. }));
+
+    // A dashboard opened later still sees what happened before, stamped when it happened.
+    let (mut late, welcome) = WsClient::join(&url, Role::Experimenter, Some(TEST_TOKEN))
+        .await
+        .unwrap();
+    let earlier = late
+        .recv_until(|m| matches!(m, ServerMessage::Log { text, .. } if text.contains("unknown message type")))
+        .await
+        .unwrap();
+    let ServerMessage::Log { t_logged_us, .. } = earlier.msg else {
+        unreachable!()
+    };
+    assert!(
+        t_logged_us < welcome.t_server_us,
+        "{t_logged_us} vs {}",
+        welcome.t_server_us
+    );
     server.shutdown().await.unwrap();
 }
 

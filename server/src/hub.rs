@@ -67,7 +67,11 @@ pub enum Outgoing {
 pub struct LogLine {
     pub level: LogLevel,
     pub text: String,
+    pub t_logged_us: i64,
 }
+
+/// Log lines a dashboard that joins late is sent first.
+pub const LOG_BACKLOG: usize = 200;
 
 #[derive(Debug)]
 struct Entry {
@@ -82,6 +86,8 @@ struct Inner {
     clients: BTreeMap<ClientId, Entry>,
     /// The latest participant status, shown to participants that join later.
     status: Option<(u32, String)>,
+    /// The last [`LOG_BACKLOG`] dashboard log lines.
+    log_backlog: std::collections::VecDeque<LogLine>,
     status_seq: u32,
 }
 
@@ -153,8 +159,19 @@ impl Hub {
             LogLevel::Warn => tracing::warn!("{text}"),
             LogLevel::Error => tracing::error!("{text}"),
         }
+        let line = LogLine {
+            level,
+            text,
+            t_logged_us: self.now_us(),
+        };
+        // Under the lock, so a dashboard subscribing meanwhile gets each line exactly once.
+        let mut inner = self.lock();
+        if inner.log_backlog.len() == LOG_BACKLOG {
+            inner.log_backlog.pop_front();
+        }
+        inner.log_backlog.push_back(line.clone());
         // No receivers (no dashboard open) is fine.
-        let _ = self.log_tx.send(LogLine { level, text });
+        let _ = self.log_tx.send(line);
     }
 
     /// Register a joined connection. Returns its id and the status it should show first.
@@ -298,8 +315,13 @@ impl Hub {
         self.dashboard_version.subscribe()
     }
 
-    pub fn subscribe_log(&self) -> broadcast::Receiver<LogLine> {
-        self.log_tx.subscribe()
+    /// The recent log lines and a receiver for every later one, with no gap or overlap.
+    pub fn subscribe_log(&self) -> (Vec<LogLine>, broadcast::Receiver<LogLine>) {
+        let inner = self.lock();
+        (
+            inner.log_backlog.iter().cloned().collect(),
+            self.log_tx.subscribe(),
+        )
     }
 
     pub fn subscribe_shutdown(&self) -> watch::Receiver<bool> {

@@ -208,7 +208,6 @@ impl Conn {
         }
         let (client_id, status) = self.hub.join(role, client_name.clone(), self.tx.clone());
         self.joined = Some((client_id, role));
-        let _ = self.tx.send(Outgoing::Joined(role)).await;
         self.send(ServerMessage::Welcome {
             client_id,
             role,
@@ -216,6 +215,8 @@ impl Conn {
             clock_ping_interval_ms: self.hub.ping_interval_ms(),
         })
         .await;
+        // After the welcome: an experimenter's writer then sends the log backlog and dashboards.
+        let _ = self.tx.send(Outgoing::Joined(role)).await;
         if let (Role::Participant, Some((seq, text))) = (role, status) {
             self.send(ServerMessage::ShowStatus { seq, text }).await;
         }
@@ -387,8 +388,15 @@ where
                 }
                 Some(Outgoing::Joined(Role::Experimenter)) => {
                     dashboard = Some(hub.subscribe_dashboard());
-                    logs = Some(hub.subscribe_log());
+                    let (backlog, rx) = hub.subscribe_log();
+                    logs = Some(rx);
                     dashboard_due = Some(Instant::now());
+                    for line in backlog {
+                        let msg = ServerMessage::Log { level: line.level, text: line.text, t_logged_us: line.t_logged_us };
+                        if send(&hub, &mut sink, msg).await.is_err() {
+                            return;
+                        }
+                    }
                     continue;
                 }
                 Some(Outgoing::Joined(Role::Participant)) => continue,
@@ -411,8 +419,9 @@ where
                 continue;
             }
             line = next_log(&mut logs) => match line {
-                Ok(line) => ServerMessage::Log { level: line.level, text: line.text },
+                Ok(line) => ServerMessage::Log { level: line.level, text: line.text, t_logged_us: line.t_logged_us },
                 Err(broadcast::error::RecvError::Lagged(n)) => ServerMessage::Log {
+                    t_logged_us: hub.now_us(),
                     level: LogLevel::Warn,
                     text: format!("dashboard fell behind: {n} log lines skipped"),
                 },

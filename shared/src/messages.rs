@@ -84,8 +84,13 @@ pub enum ServerMessage {
     ShowStatus { seq: u32, text: String },
     /// Experimenter: the state of every client the server knows.
     Dashboard { clients: Vec<ClientSummary> },
-    /// Experimenter: one line for the log pane.
-    Log { level: LogLevel, text: String },
+    /// Experimenter: one line for the log pane. A dashboard that joins first gets the recent
+    /// backlog, so `t_logged_us` (when it happened) can be well before `t_server_us` (when sent).
+    Log {
+        level: LogLevel,
+        text: String,
+        t_logged_us: i64,
+    },
     /// Something the client sent was refused. The connection stays open unless noted.
     Error { code: ErrorCode, message: String },
     /// The server is shutting down; the client should reconnect with backoff.

@@ -114,6 +114,7 @@ fn server_examples() -> Vec<ServerMessage> {
         ServerMessage::Log {
             level: LogLevel::Warn,
             text: "participant 4 page hidden".into(),
+            t_logged_us: 3_700_000,
         },
         ServerMessage::Error {
             code: ErrorCode::PermissionDenied,

@@ -42,7 +42,11 @@ pub fn ExperimenterPage() -> impl IntoView {
                     set_timeout(|| browser::set_body_data("noirReady", "1"), Duration::ZERO);
                 }
             }
-            ServerMessage::Log { level, text } => push_log(log, log_ref, t, *level, text.clone()),
+            ServerMessage::Log {
+                level,
+                text,
+                t_logged_us,
+            } => push_log(log, log_ref, *t_logged_us, *level, text.clone()),
             ServerMessage::Error { code, message } => {
                 push_log(
                     log,
