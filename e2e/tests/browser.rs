@@ -346,7 +346,7 @@ async fn pages_reconnect_after_a_server_restart() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn participant_renders_with_webgpu_when_an_adapter_exists() {
+async fn participant_takes_webgpu_when_offered_and_survives_losing_its_device() {
     require_frontend_bundle().unwrap();
     let _one = ONE_BROWSER.lock().await;
     init_test_logging();
@@ -362,14 +362,39 @@ async fn participant_renders_with_webgpu_when_an_adapter_exists() {
             .await
             .unwrap(),
     );
-    assert_eq!(
-        b.eval("return document.body.dataset.backend")
-            .await
-            .unwrap(),
-        "webgpu"
-    );
-    // Frames are presented on the WebGPU surface. (Headless screenshots of a WebGPU canvas read
-    // no pixels on SwiftShader, see ../shared/TOOLCHAIN.md, so pixels are checked on WebGL2.)
+    let pid: u64 = pid.parse().unwrap();
+    // With an adapter on offer the page must have taken the WebGPU path first.
+    let t0 = Instant::now();
+    while !hub
+        .subscribe_log()
+        .0
+        .iter()
+        .any(|l| l.text.contains("renders with webgpu"))
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the page never reported a WebGPU renderer"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // Headless Chromium's software WebGPU loses ("destroys") the device right after creation,
+    // after which nothing drawn reaches the screen and no call fails. The page must notice,
+    // say so, and go on drawing with WebGL2; where WebGPU works, it stays on WebGPU.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let lost = b
+        .eval("return document.body.dataset.gpuDeviceLost || ''")
+        .await
+        .unwrap();
+    let lost = as_str(&lost);
+    eprintln!("WebGPU device lost: {lost:?}");
+    let want = if lost.is_empty() { "webgpu" } else { "webgl2" };
+    b.wait_for(
+        "the renderer backend the page settles on",
+        &format!("return document.body.dataset.backend === '{want}'"),
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
     let frames = |v: serde_json::Value| as_str(&v).parse::<u64>().unwrap_or(0);
     let f0 = frames(
         b.eval("return document.body.dataset.framesRendered")
@@ -382,14 +407,25 @@ async fn participant_renders_with_webgpu_when_an_adapter_exists() {
             .await
             .unwrap(),
     );
-    assert!(f1 >= f0 + 20, "only {} WebGPU frames in a second", f1 - f0);
-    let pid: u64 = pid.parse().unwrap();
+    assert!(
+        f1 >= f0 + 20,
+        "only {} frames in a second on {want}",
+        f1 - f0
+    );
     let row = hub
         .snapshot()
         .into_iter()
         .find(|r| r.client_id == pid)
         .unwrap();
-    assert_eq!(row.renderer.map(|r| r.backend).as_deref(), Some("webgpu"));
+    assert_eq!(row.renderer.map(|r| r.backend).as_deref(), Some(want));
+    if want == "webgl2" {
+        // After the switch, pixels reach the screen again.
+        let shot = screenshot_stats(&b.client.screenshot().await.unwrap()).unwrap();
+        assert!(
+            shot.centre_rgb.iter().all(|&c| c > 200),
+            "no cross after recovery: {shot:?}"
+        );
+    }
     b.quit().await.unwrap();
     server.shutdown().await.unwrap();
 }

@@ -41,6 +41,8 @@ struct Stage {
     renderer_info: RefCell<Option<RendererInfo>>,
     renderer_info_sent: RefCell<Option<RendererInfo>>,
     n_render_errors: Cell<u32>,
+    /// Renderers replaced after a lost device.
+    n_recoveries: Cell<u32>,
 }
 
 #[component]
@@ -81,6 +83,7 @@ pub fn ParticipantPage() -> impl IntoView {
         renderer_info: RefCell::new(None),
         renderer_info_sent: RefCell::new(None),
         n_render_errors: Cell::new(0),
+        n_recoveries: Cell::new(0),
     });
     Effect::new(move |_| {
         if welcomed.get() && first_frame.get() {
@@ -212,14 +215,22 @@ fn send_renderer_info(stage: &Stage) {
     }
 }
 
-/// requestAnimationFrame forever, drawing every frame.
+/// requestAnimationFrame forever, drawing every frame. A renderer whose device is lost is
+/// replaced by a WebGL2 one on a fresh canvas (frames are skipped meanwhile).
 fn run_frame_loop(stage: Rc<Stage>, renderer: Renderer) {
     type FrameCallback = Closure<dyn FnMut(f64)>;
     let slot: Rc<RefCell<Option<FrameCallback>>> = Rc::new(RefCell::new(None));
-    let renderer = RefCell::new(renderer);
+    let renderer = Rc::new(RefCell::new(Some(renderer)));
     let next = slot.clone();
     let callback = Closure::<dyn FnMut(f64)>::new(move |t_ms: f64| {
-        stage.on_frame(&mut renderer.borrow_mut(), browser::ms_to_us(t_ms));
+        let lost = renderer.borrow().as_ref().and_then(Renderer::device_lost);
+        if let Some(why) = lost {
+            if let Some(old) = renderer.borrow_mut().take() {
+                leptos::task::spawn_local(recover(stage.clone(), renderer.clone(), old, why));
+            }
+        } else if let Some(current) = renderer.borrow_mut().as_mut() {
+            stage.on_frame(current, browser::ms_to_us(t_ms));
+        }
         if let Some(callback) = next.borrow().as_ref() {
             request_frame(callback);
         }
@@ -227,6 +238,50 @@ fn run_frame_loop(stage: Rc<Stage>, renderer: Renderer) {
     request_frame(&callback);
     // The loop lives as long as the page: the closure owns the stage and holds itself.
     *slot.borrow_mut() = Some(callback);
+}
+
+/// Most device losses one page recovers from before it gives up and says so.
+const MAX_RECOVERIES: u32 = 3;
+
+async fn recover(
+    stage: Rc<Stage>,
+    slot: Rc<RefCell<Option<Renderer>>>,
+    old: Renderer,
+    why: String,
+) {
+    browser::set_body_data("gpuDeviceLost", &format!("{}: {why}", old.backend().name()));
+    let n = stage.n_recoveries.get() + 1;
+    stage.n_recoveries.set(n);
+    if n > MAX_RECOVERIES {
+        browser::error(&format!(
+            "graphics device lost {n} times; not drawing any more"
+        ));
+        if let Some(line) = stage.status_line.borrow().as_ref() {
+            line.set_text_content(Some("Graphics lost: reload the page"));
+        }
+        return;
+    }
+    browser::warn(&format!(
+        "{} device lost ({why}); continuing on WebGL2",
+        old.backend().name()
+    ));
+    match old.replace_with_webgl2().await {
+        Ok(mut renderer) => {
+            browser::set_body_data("backend", renderer.backend().name());
+            let rect = renderer.canvas().get_bounding_client_rect();
+            let dpr = browser::window().map_or(1.0, |w| w.device_pixel_ratio());
+            renderer.fit(rect.width(), rect.height(), dpr);
+            stage.note_renderer(&renderer);
+            send_renderer_info(&stage);
+            *slot.borrow_mut() = Some(renderer);
+        }
+        Err(e) => {
+            browser::error(&format!("cannot restart the renderer: {e}"));
+            if let Some(line) = stage.status_line.borrow().as_ref() {
+                line.set_text_content(Some(&format!("Graphics unavailable: {e}")));
+            }
+        }
+    }
 }
 
 fn request_frame(callback: &Closure<dyn FnMut(f64)>) {

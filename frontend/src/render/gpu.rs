@@ -76,6 +76,9 @@ pub struct Renderer {
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     device_pixel_ratio: f64,
+    /// Set by the device-lost callback. Once lost, nothing drawn reaches the screen, and the
+    /// browser raises no error on use, so the page must check this and start over.
+    lost: Arc<std::sync::Mutex<Option<String>>>,
 }
 
 impl Renderer {
@@ -157,13 +160,20 @@ impl Renderer {
         device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
             crate::browser::error(&format!("wgpu: {e}"));
         }));
-        device.set_device_lost_callback(|reason, message| match reason {
-            // Our own doing (the page is going away).
-            wgpu::DeviceLostReason::Destroyed => {
-                crate::browser::log(&format!("graphics device destroyed: {message}"))
-            }
-            _ => crate::browser::error(&format!("graphics device lost ({reason:?}): {message}")),
-        });
+        let lost = Arc::new(std::sync::Mutex::new(None));
+        {
+            // We never destroy the device ourselves, so any loss, even one the browser calls
+            // "destroyed" (headless Chromium's software WebGPU does so right after creation),
+            // means frames no longer reach the screen.
+            let lost = Arc::clone(&lost);
+            device.set_device_lost_callback(move |reason, message| {
+                let what = format!("{reason:?}: {message}");
+                crate::browser::error(&format!("graphics device lost ({what})"));
+                if let Ok(mut slot) = lost.lock() {
+                    *slot = Some(what);
+                }
+            });
+        }
 
         let (width_px, height_px) = (canvas.width().max(1), canvas.height().max(1));
         let mut config = surface
@@ -260,11 +270,23 @@ impl Renderer {
             uniforms,
             bind_group,
             device_pixel_ratio: 1.0,
+            lost,
         })
     }
 
     pub fn backend(&self) -> Backend {
         self.backend
+    }
+
+    /// Why the device was lost, once it has been.
+    pub fn device_lost(&self) -> Option<String> {
+        self.lost.lock().ok().and_then(|slot| slot.clone())
+    }
+
+    /// A WebGL2 renderer on a fresh copy of this renderer's canvas, for when its device is lost.
+    pub async fn replace_with_webgl2(&self) -> Result<Renderer, RenderError> {
+        let fresh = replace_canvas(&self.canvas)?;
+        Self::with_backend(fresh, Backend::WebGl2).await
     }
 
     /// The adapter's name as the browser reports it.
