@@ -470,3 +470,102 @@ where
         .map_err(|e| e.to_string())?;
     sink.close().await.map_err(|e| e.to_string())
 }
+
+#[cfg(test)]
+mod tests {
+    use std::convert::Infallible;
+
+    use futures_util::{sink, stream};
+    use noir_protocol::{ClientEnvelope, decode_server};
+
+    use super::*;
+
+    /// A connection over in-memory channels instead of a socket.
+    fn in_memory(
+        hub: Arc<Hub>,
+    ) -> (
+        mpsc::Sender<Message>,
+        mpsc::Receiver<Message>,
+        tokio::task::JoinHandle<()>,
+    ) {
+        let (to_server, from_client) = mpsc::channel::<Message>(16);
+        let (to_client, from_server) = mpsc::channel::<Message>(16);
+        let sink = Box::pin(sink::unfold(to_client, |tx, msg: Message| async move {
+            tx.send(msg).await.map(|()| tx).map_err(|_| "client gone")
+        }));
+        let stream = Box::pin(stream::unfold(from_client, |mut rx| async move {
+            rx.recv().await.map(|m| (Ok::<_, Infallible>(m), rx))
+        }));
+        let task = tokio::spawn(run_connection(hub, sink, stream, "in-memory".into()));
+        (to_server, from_server, task)
+    }
+
+    fn text(msg: ClientMessage) -> Message {
+        Message::Text(
+            serde_json::to_string(&ClientEnvelope::new(msg))
+                .unwrap()
+                .into(),
+        )
+    }
+
+    async fn next_event(rx: &mut mpsc::Receiver<Message>) -> ServerEvent {
+        match rx.recv().await {
+            Some(Message::Text(t)) => decode_server(t.as_str()).unwrap(),
+            other => panic!("expected a text frame, got {other:?}"),
+        }
+    }
+
+    #[tokio::test]
+    async fn hello_ping_and_bad_frame_over_channels() {
+        let hub = Arc::new(Hub::new("0123456789abcdef".into(), 1000, "run".into()));
+        let (tx, mut rx, task) = in_memory(Arc::clone(&hub));
+        tx.send(text(ClientMessage::Hello {
+            role: Role::Participant,
+            token: None,
+            client_name: "p".into(),
+        }))
+        .await
+        .unwrap();
+        assert!(matches!(
+            next_event(&mut rx).await.msg,
+            ServerMessage::Welcome { client_id: 1, .. }
+        ));
+
+        tx.send(Message::Text("not json".into())).await.unwrap();
+        assert!(matches!(
+            next_event(&mut rx).await.msg,
+            ServerMessage::Error {
+                code: ErrorCode::Malformed,
+                ..
+            }
+        ));
+
+        tx.send(text(ClientMessage::ClockPing {
+            seq: 9,
+            t_client_tx_us: 42,
+        }))
+        .await
+        .unwrap();
+        let pong = next_event(&mut rx).await;
+        let ServerMessage::ClockPong {
+            seq,
+            t_client_tx_us,
+            t_server_rx_us,
+            t_server_tx_us,
+        } = pong.msg
+        else {
+            panic!("expected a pong, got {pong:?}");
+        };
+        assert_eq!((seq, t_client_tx_us), (9, 42));
+        assert!(t_server_rx_us <= t_server_tx_us && t_server_tx_us == pong.t_server_us);
+
+        // The peer going away ends the connection and marks the row disconnected.
+        drop(tx);
+        task.await.unwrap();
+        assert_eq!(
+            hub.snapshot()[0].state,
+            noir_protocol::ConnectionState::Disconnected
+        );
+        assert_eq!(hub.active_connections(), 0);
+    }
+}
