@@ -246,3 +246,47 @@ async fn shutdown_says_goodbye_and_closes() {
     }
     stopping.await.unwrap().unwrap();
 }
+
+#[tokio::test]
+async fn status_endpoint_and_pages_are_served_with_isolation_headers() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let server = TestServer::start().await.unwrap();
+    let (_p, _) = WsClient::join(&server.ws_url(), Role::Participant, None)
+        .await
+        .unwrap();
+    let get = |path: &'static str| {
+        let addr = server.addr();
+        async move {
+            let mut tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+            let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+            tcp.write_all(req.as_bytes()).await.unwrap();
+            let mut resp = String::new();
+            tcp.read_to_string(&mut resp).await.unwrap();
+            resp
+        }
+    };
+    let status = get("/api/status").await;
+    assert!(status.starts_with("HTTP/1.1 200"), "{status}");
+    let body: serde_json::Value =
+        serde_json::from_str(status.split("\r\n\r\n").nth(1).unwrap()).unwrap();
+    assert_eq!(body["n_clients"], 1);
+    assert_eq!(body["protocol_version"], noir_protocol::PROTOCOL_VERSION);
+    for page in ["/", "/participant", "/experimenter"] {
+        let resp = get(page).await.to_ascii_lowercase();
+        assert!(resp.starts_with("http/1.1 200"), "{page}: {resp}");
+        assert!(
+            resp.contains("cross-origin-opener-policy: same-origin"),
+            "{page}"
+        );
+        assert!(
+            resp.contains("cross-origin-embedder-policy: require-corp"),
+            "{page}"
+        );
+        assert!(
+            resp.contains("/pkg/noir_frontend.js"),
+            "{page} is not the app page"
+        );
+    }
+    assert!(get("/nonexistent").await.starts_with("HTTP/1.1 404"));
+    server.shutdown().await.unwrap();
+}

@@ -54,6 +54,11 @@ async fn pages_connect_sync_render_and_reconnect() {
         b.eval("return document.body.dataset.page").await.unwrap(),
         "participant"
     );
+    // The server's COOP/COEP headers make the page cross-origin isolated (5 µs timers).
+    assert_eq!(
+        b.eval("return window.crossOriginIsolated").await.unwrap(),
+        true
+    );
     // No WebGPU flags were given, so no adapter: the WebGL2 fallback must be in use.
     assert_eq!(
         b.eval("return document.body.dataset.backend")
