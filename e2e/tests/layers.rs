@@ -8,13 +8,14 @@ use std::collections::{BTreeMap, BTreeSet};
 /// Which workspace crates each may depend on (normal and build dependencies).
 const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-protocol", &[]),
+    ("noir-decode", &[]),
     ("noir-frontend", &["noir-protocol"]),
     ("noir-server", &["noir-protocol"]),
     ("noir-e2e", &["noir-protocol", "noir-server"]),
 ];
 
 /// Crates that must stay pure: no async runtime, no web server, no browser bindings.
-const PURE: &[&str] = &["noir-protocol"];
+const PURE: &[&str] = &["noir-protocol", "noir-decode"];
 const IMPURE_DEPS: &[&str] = &["tokio", "axum", "hyper", "web-sys", "wasm-bindgen", "mio"];
 
 #[test]

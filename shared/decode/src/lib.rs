@@ -1,0 +1,9 @@
+//! NOIR signal processing and decoders: pure and synchronous (no async runtime, no I/O), so the
+//! same code runs in the server, in tests over recorded EEG, and in the browser (wasm32).
+//!
+//! Arrays are channel-major: a `(n_channels, n_samples)` block is `n_channels` contiguous runs
+//! of `n_samples` values.
+
+pub mod filter;
+
+pub use filter::{Band, FilterError, Sos, StreamingFilter};
