@@ -7,3 +7,6 @@
 pub mod filter;
 
 pub use filter::{Band, FilterError, Sos, StreamingFilter};
+pub mod ssvep;
+
+pub use ssvep::{CcaConfig, CcaPlan, SsvepError};

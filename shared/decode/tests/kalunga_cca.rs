@@ -1,0 +1,66 @@
+//! SSVEP CCA on real EEG (Kalunga 2016, CC0; 12 committed 1 s windows) against the Python
+//! reference `tools/reference/gen_cca_fixture.py`: same correlations, same decisions.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code
+
+use noir_decode::{CcaConfig, CcaPlan};
+use serde_json::Value;
+
+#[test]
+fn correlations_and_labels_match_the_reference() {
+    let info: Value =
+        serde_json::from_str(include_str!("fixtures/kalunga_s01_k1_w1s.json")).unwrap();
+    let raw = include_bytes!("fixtures/kalunga_s01_k1_w1s.f32");
+    let samples: Vec<f64> = raw
+        .chunks_exact(4)
+        .map(|b| f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])))
+        .collect();
+    let n_trials = info["n_trials"].as_u64().unwrap() as usize;
+    let n_channels = info["n_channels"].as_u64().unwrap() as usize;
+    let n_samples = info["n_samples"].as_u64().unwrap() as usize;
+    assert_eq!(samples.len(), n_trials * n_channels * n_samples);
+    let floats = |v: &Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let plan = CcaPlan::new(
+        CcaConfig {
+            freqs_hz: floats(&info["freqs_hz"]),
+            n_harmonics: info["n_harmonics"].as_u64().unwrap() as usize,
+            sfreq_hz: info["sfreq_hz"].as_f64().unwrap(),
+            line_hz: info["line_hz"].as_f64(),
+            notch_q: info["notch_q"].as_f64().unwrap(),
+        },
+        n_samples,
+    )
+    .unwrap();
+    let labels: Vec<u64> = info["labels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    let mut n_correct = 0;
+    for (trial, window) in samples.chunks_exact(n_channels * n_samples).enumerate() {
+        let rho = plan.correlations(window, n_channels).unwrap();
+        let want = floats(&info["rho"][trial]);
+        for (got, want) in rho.iter().zip(&want) {
+            assert!(
+                (got - want).abs() < 1e-9,
+                "trial {trial}: rho {rho:?} vs reference {want:?}"
+            );
+        }
+        let best = plan.rank(window, n_channels).unwrap()[0].0 as u64;
+        assert_eq!(
+            best,
+            info["predictions"][trial].as_u64().unwrap(),
+            "trial {trial}"
+        );
+        n_correct += usize::from(best == labels[trial]);
+    }
+    // Three classes: chance is 1/3; the reference decodes 9 of these 12.
+    assert_eq!(n_correct, 9);
+}

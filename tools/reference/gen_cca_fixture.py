@@ -1,0 +1,79 @@
+"""Reference for noir-decode's SSVEP CCA, on real EEG (Kalunga 2016 SSVEP Exoskeleton, CC0).
+
+Takes 12 trials (4 per class) of ../shared/data/eeg/npz/kalunga_s01_k1.npz, the 1 s window starting
+0.5 s after onset, and writes them as raw float32 (trial, channel, sample) to
+shared/decode/tests/fixtures/kalunga_s01_k1_w1s.f32, with the metadata and this reference's
+canonical correlations in kalunga_s01_k1_w1s.json. Definition (the NOIR paper's decoder):
+notch at the mains frequency (scipy iirnotch, Q 30, applied with sosfiltfilt to the window),
+references sin/cos at f and 2f, canonical correlation = largest singular value of
+orth(Xc)^T orth(Yc) with columns centred (exact; rank-deficient data is handled by orth's SVD).
+
+    scripts/setup --reference
+    build/venv/bin/python tools/reference/gen_cca_fixture.py
+"""
+
+import json
+import pathlib
+
+import numpy as np
+from scipy import linalg, signal
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SRC = ROOT.parent / "shared/data/eeg/npz/kalunga_s01_k1.npz"
+OUT = ROOT / "shared/decode/tests/fixtures"
+OFFSET_S, WINDOW_S, N_HARMONICS, NOTCH_Q, PER_CLASS = 0.5, 1.0, 2, 30.0, 4
+
+
+def cca_rho(x, y):
+    xc, yc = x - x.mean(0), y - y.mean(0)
+    return linalg.svd(linalg.orth(xc).T @ linalg.orth(yc), compute_uv=False)[0]
+
+
+def main() -> None:
+    d = np.load(SRC, allow_pickle=False)
+    fs = float(d["fs"])
+    freqs = [float(f) for f in d["freqs"]]
+    meta = json.loads(str(d["meta"]))
+    line_hz = float(meta["line_freq"])
+    a, n = int(round(OFFSET_S * fs)), int(round(WINDOW_S * fs))
+    picks = np.concatenate([np.flatnonzero(d["y"] == c)[:PER_CLASS] for c in range(len(freqs))])
+    picks.sort()
+    windows = d["X"][picks, :, a : a + n].astype(np.float32)
+    t = np.arange(n) / fs
+    refs = [
+        np.column_stack([fn(2 * np.pi * h * f * t) for h in range(1, N_HARMONICS + 1) for fn in (np.sin, np.cos)])
+        for f in freqs
+    ]
+    notch = signal.tf2sos(*signal.iirnotch(line_hz, NOTCH_Q, fs=fs))
+    rhos = []
+    for w in windows.astype(np.float64):
+        x = signal.sosfiltfilt(notch, w, axis=1).T  # (n_samples, n_channels)
+        rhos.append([float(cca_rho(x, y)) for y in refs])
+    rhos = np.array(rhos)
+    OUT.mkdir(parents=True, exist_ok=True)
+    windows.tofile(OUT / "kalunga_s01_k1_w1s.f32")
+    info = {
+        "source": "kalunga_s01_k1.npz (SSVEP Exoskeleton, Kalunga et al. 2016, CC0)",
+        "sfreq_hz": fs,
+        "freqs_hz": freqs,
+        "ch_names": [str(c) for c in d["ch_names"]],
+        "line_hz": line_hz,
+        "notch_q": NOTCH_Q,
+        "n_harmonics": N_HARMONICS,
+        "offset_s": OFFSET_S,
+        "window_s": WINDOW_S,
+        "n_trials": int(len(picks)),
+        "n_channels": int(windows.shape[1]),
+        "n_samples": int(n),
+        "trial_index": picks.tolist(),
+        "labels": d["y"][picks].tolist(),
+        "rho": rhos.tolist(),
+        "predictions": rhos.argmax(1).tolist(),
+    }
+    (OUT / "kalunga_s01_k1_w1s.json").write_text(json.dumps(info, indent=1))
+    acc = float((rhos.argmax(1) == d["y"][picks]).mean())
+    print(f"wrote {len(picks)} trials, reference accuracy {acc:.3f}, meta {meta}")
+
+
+if __name__ == "__main__":
+    main()
