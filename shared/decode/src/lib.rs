@@ -10,3 +10,6 @@ pub use filter::{Band, FilterError, Sos, StreamingFilter};
 pub mod ssvep;
 
 pub use ssvep::{CcaConfig, CcaPlan, SsvepError};
+pub mod emg;
+
+pub use emg::{EmgError, FittedClench, window_score};
