@@ -45,11 +45,20 @@ def main() -> None:
         for f in freqs
     ]
     notch = signal.tf2sos(*signal.iirnotch(line_hz, NOTCH_Q, fs=fs))
-    rhos = []
+    # FBCCA (Chen et al. 2015 layout and weights; 4th-order Butterworth sub-bands, zero-phase).
+    bands = [signal.butter(4, [8.0 * n, 88.0], btype="bandpass", output="sos", fs=fs) for n in range(1, 6)]
+    weights = [n ** -1.25 + 0.25 for n in range(1, 6)]
+    rhos, fb = [], []
     for w in windows.astype(np.float64):
-        x = signal.sosfiltfilt(notch, w, axis=1).T  # (n_samples, n_channels)
+        notched = signal.sosfiltfilt(notch, w, axis=1)
+        x = notched.T  # (n_samples, n_channels)
         rhos.append([float(cca_rho(x, y)) for y in refs])
-    rhos = np.array(rhos)
+        scores = np.zeros(len(freqs))
+        for sos, wt in zip(bands, weights):
+            xb = signal.sosfiltfilt(sos, notched, axis=1).T
+            scores += wt * np.array([cca_rho(xb, y) for y in refs]) ** 2
+        fb.append(scores.tolist())
+    rhos, fb = np.array(rhos), np.array(fb)
     OUT.mkdir(parents=True, exist_ok=True)
     windows.tofile(OUT / "kalunga_s01_k1_w1s.f32")
     info = {
@@ -69,10 +78,13 @@ def main() -> None:
         "labels": d["y"][picks].tolist(),
         "rho": rhos.tolist(),
         "predictions": rhos.argmax(1).tolist(),
+        "fbcca_scores": fb.tolist(),
+        "fbcca_predictions": fb.argmax(1).tolist(),
     }
     (OUT / "kalunga_s01_k1_w1s.json").write_text(json.dumps(info, indent=1))
     acc = float((rhos.argmax(1) == d["y"][picks]).mean())
-    print(f"wrote {len(picks)} trials, reference accuracy {acc:.3f}, meta {meta}")
+    fb_acc = float((fb.argmax(1) == d["y"][picks]).mean())
+    print(f"wrote {len(picks)} trials, reference accuracy CCA {acc:.3f} FBCCA {fb_acc:.3f}")
 
 
 if __name__ == "__main__":

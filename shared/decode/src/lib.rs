@@ -9,7 +9,7 @@ pub mod filter;
 pub use filter::{Band, FilterError, Sos, StreamingFilter};
 pub mod ssvep;
 
-pub use ssvep::{CcaConfig, CcaPlan, SsvepError};
+pub use ssvep::{CcaConfig, CcaPlan, FbccaConfig, FbccaPlan, SsvepError};
 pub mod emg;
 
 pub use emg::{EmgError, FittedClench, window_score};

@@ -33,6 +33,8 @@ pub enum SsvepError {
     NoTargets,
     #[error("n_harmonics must be at least 1")]
     NoHarmonics,
+    #[error("a filter bank needs at least one sub-band")]
+    NoBands,
     #[error(
         "target {target} at {freq_hz} Hz: harmonic {harmonic} ({harmonic_hz} Hz) is at or above Nyquist ({nyquist_hz} Hz)"
     )]
@@ -206,6 +208,126 @@ impl CcaPlan {
     }
 }
 
+/// Filter-bank CCA (Chen et al. 2015): the window is split into sub-bands, each scored by CCA,
+/// and a target's score is `sum_n w(n) * rho_n^2` with `w(n) = n^-a + b`. Sub-band filters are
+/// 4th-order Butterworth band-passes applied zero-phase to the window (Chen used Chebyshev I;
+/// the weights and band layout are his).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FbccaConfig {
+    /// Targets, harmonics, sampling rate and mains notch, as for plain CCA.
+    pub cca: CcaConfig,
+    /// Lower edge of sub-band n (1-based) is `n * band_low_step_hz`.
+    pub band_low_step_hz: f64,
+    /// Upper edge of every sub-band.
+    pub band_high_hz: f64,
+    pub n_bands: usize,
+    /// Weight exponent a and offset b in `w(n) = n^-a + b`.
+    pub weight_a: f64,
+    pub weight_b: f64,
+}
+
+impl FbccaConfig {
+    /// Chen et al. 2015's layout: five bands from n * 8 Hz to 88 Hz, a = 1.25, b = 0.25.
+    pub fn chen2015(cca: CcaConfig) -> Self {
+        Self {
+            cca,
+            band_low_step_hz: 8.0,
+            band_high_hz: 88.0,
+            n_bands: 5,
+            weight_a: 1.25,
+            weight_b: 0.25,
+        }
+    }
+}
+
+/// A filter-bank CCA decoder planned for one window length.
+#[derive(Debug, Clone)]
+pub struct FbccaPlan {
+    notch: Option<Sos>,
+    /// Per sub-band: its band-pass and weight.
+    bands: Vec<(Sos, f64)>,
+    /// CCA on already-notched data.
+    cca: CcaPlan,
+}
+
+impl FbccaPlan {
+    pub fn new(config: FbccaConfig, n_samples: usize) -> Result<Self, SsvepError> {
+        if config.n_bands == 0 {
+            return Err(SsvepError::NoBands);
+        }
+        let sfreq_hz = config.cca.sfreq_hz;
+        let notch = match config.cca.line_hz {
+            Some(line_hz) => Some(Sos::notch(line_hz, config.cca.notch_q, sfreq_hz)?),
+            None => None,
+        };
+        let bands = (1..=config.n_bands)
+            .map(|n| {
+                let band = crate::filter::Band::Bandpass {
+                    low_hz: n as f64 * config.band_low_step_hz,
+                    high_hz: config.band_high_hz,
+                };
+                let weight = (n as f64).powf(-config.weight_a) + config.weight_b;
+                Ok((Sos::butter(4, band, sfreq_hz)?, weight))
+            })
+            .collect::<Result<Vec<_>, SsvepError>>()?;
+        let cca = CcaPlan::new(
+            CcaConfig {
+                line_hz: None,
+                ..config.cca
+            },
+            n_samples,
+        )?;
+        Ok(Self { notch, bands, cca })
+    }
+
+    /// Weighted score of each target, in target order.
+    pub fn scores(&self, window: &[f64], n_channels: usize) -> Result<Vec<f64>, SsvepError> {
+        let n_samples = self.cca.n_samples();
+        if n_channels == 0 || window.len() != n_channels * n_samples {
+            return Err(SsvepError::Shape {
+                n_values: window.len(),
+                n_channels,
+                n_samples,
+            });
+        }
+        let mut notched = window.to_vec();
+        if let Some(notch) = &self.notch {
+            for channel in notched.chunks_exact_mut(n_samples) {
+                let filtered = notch.filtfilt(channel)?;
+                channel.copy_from_slice(&filtered);
+            }
+        }
+        let mut scores = vec![0.0; self.cca.config().freqs_hz.len()];
+        let mut banded = vec![0.0; notched.len()];
+        for (sos, weight) in &self.bands {
+            for (out, channel) in banded
+                .chunks_exact_mut(n_samples)
+                .zip(notched.chunks_exact(n_samples))
+            {
+                out.copy_from_slice(&sos.filtfilt(channel)?);
+            }
+            for (score, rho) in scores
+                .iter_mut()
+                .zip(self.cca.correlations(&banded, n_channels)?)
+            {
+                *score += weight * rho * rho;
+            }
+        }
+        Ok(scores)
+    }
+
+    /// Targets ranked by score, best first.
+    pub fn rank(&self, window: &[f64], n_channels: usize) -> Result<Vec<(usize, f64)>, SsvepError> {
+        let mut ranked: Vec<(usize, f64)> = self
+            .scores(window, n_channels)?
+            .into_iter()
+            .enumerate()
+            .collect();
+        ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+        Ok(ranked)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -296,6 +418,33 @@ mod tests {
         for (x, y) in a.iter().zip(&b) {
             assert!((x - y).abs() < 1e-9, "{a:?} vs {b:?}");
         }
+    }
+
+    #[test]
+    fn filter_bank_finds_the_attended_frequency_and_refuses_bad_layouts() {
+        let cca = config(&[13.0, 17.0, 21.0]);
+        let plan = FbccaPlan::new(FbccaConfig::chen2015(cca.clone()), 256).unwrap();
+        for (target, f) in [13.0, 17.0, 21.0].into_iter().enumerate() {
+            let ranked = plan.rank(&ssvep_window(f, 8, 256, 0.3), 8).unwrap();
+            assert_eq!(ranked[0].0, target, "{f} Hz: {ranked:?}");
+        }
+        let none = FbccaConfig {
+            n_bands: 0,
+            ..FbccaConfig::chen2015(cca.clone())
+        };
+        assert!(matches!(
+            FbccaPlan::new(none, 256),
+            Err(SsvepError::NoBands)
+        ));
+        // 88 Hz is above Nyquist at 160 Hz.
+        let slow = CcaConfig {
+            sfreq_hz: 160.0,
+            ..config(&[13.0])
+        };
+        assert!(matches!(
+            FbccaPlan::new(FbccaConfig::chen2015(slow), 160),
+            Err(SsvepError::Filter(FilterError::Frequency { .. }))
+        ));
     }
 
     #[test]

@@ -1,9 +1,10 @@
 //! SSVEP CCA on real EEG (Kalunga 2016, CC0; 12 committed 1 s windows) against the Python
-//! reference `tools/reference/gen_cca_fixture.py`: same correlations, same decisions.
+//! reference `tools/reference/gen_cca_fixture.py`: same CCA correlations and FBCCA scores, same
+//! decisions.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code
 
-use noir_decode::{CcaConfig, CcaPlan};
+use noir_decode::{CcaConfig, CcaPlan, FbccaConfig, FbccaPlan};
 use serde_json::Value;
 
 #[test]
@@ -26,17 +27,15 @@ fn correlations_and_labels_match_the_reference() {
             .map(|x| x.as_f64().unwrap())
             .collect()
     };
-    let plan = CcaPlan::new(
-        CcaConfig {
-            freqs_hz: floats(&info["freqs_hz"]),
-            n_harmonics: info["n_harmonics"].as_u64().unwrap() as usize,
-            sfreq_hz: info["sfreq_hz"].as_f64().unwrap(),
-            line_hz: info["line_hz"].as_f64(),
-            notch_q: info["notch_q"].as_f64().unwrap(),
-        },
-        n_samples,
-    )
-    .unwrap();
+    let config = CcaConfig {
+        freqs_hz: floats(&info["freqs_hz"]),
+        n_harmonics: info["n_harmonics"].as_u64().unwrap() as usize,
+        sfreq_hz: info["sfreq_hz"].as_f64().unwrap(),
+        line_hz: info["line_hz"].as_f64(),
+        notch_q: info["notch_q"].as_f64().unwrap(),
+    };
+    let plan = CcaPlan::new(config.clone(), n_samples).unwrap();
+    let fbcca = FbccaPlan::new(FbccaConfig::chen2015(config), n_samples).unwrap();
     let labels: Vec<u64> = info["labels"]
         .as_array()
         .unwrap()
@@ -60,6 +59,21 @@ fn correlations_and_labels_match_the_reference() {
             "trial {trial}"
         );
         n_correct += usize::from(best == labels[trial]);
+
+        let scores = fbcca.scores(window, n_channels).unwrap();
+        let want = floats(&info["fbcca_scores"][trial]);
+        for (got, want) in scores.iter().zip(&want) {
+            assert!(
+                (got - want).abs() < 1e-9 * want.abs().max(1.0),
+                "trial {trial}: FBCCA {scores:?} vs reference {want:?}"
+            );
+        }
+        let best = fbcca.rank(window, n_channels).unwrap()[0].0 as u64;
+        assert_eq!(
+            best,
+            info["fbcca_predictions"][trial].as_u64().unwrap(),
+            "trial {trial} (FBCCA)"
+        );
     }
     // Three classes: chance is 1/3; the reference decodes 9 of these 12.
     assert_eq!(n_correct, 9);
