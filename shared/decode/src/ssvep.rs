@@ -198,14 +198,15 @@ impl CcaPlan {
 
     /// Targets ranked by correlation, best first: `(target index, correlation)`.
     pub fn rank(&self, window: &[f64], n_channels: usize) -> Result<Vec<(usize, f64)>, SsvepError> {
-        let mut ranked: Vec<(usize, f64)> = self
-            .correlations(window, n_channels)?
-            .into_iter()
-            .enumerate()
-            .collect();
-        ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
-        Ok(ranked)
+        Ok(ranked(self.correlations(window, n_channels)?))
     }
+}
+
+/// `(target index, score)` pairs, best first.
+fn ranked(scores: Vec<f64>) -> Vec<(usize, f64)> {
+    let mut ranked: Vec<(usize, f64)> = scores.into_iter().enumerate().collect();
+    ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+    ranked
 }
 
 /// Filter-bank CCA (Chen et al. 2015): the window is split into sub-bands, each scored by CCA,
@@ -318,13 +319,7 @@ impl FbccaPlan {
 
     /// Targets ranked by score, best first.
     pub fn rank(&self, window: &[f64], n_channels: usize) -> Result<Vec<(usize, f64)>, SsvepError> {
-        let mut ranked: Vec<(usize, f64)> = self
-            .scores(window, n_channels)?
-            .into_iter()
-            .enumerate()
-            .collect();
-        ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
-        Ok(ranked)
+        Ok(ranked(self.scores(window, n_channels)?))
     }
 }
 
