@@ -29,6 +29,41 @@ def cca_rho(x, y):
     return linalg.svd(linalg.orth(xc).T @ linalg.orth(yc), compute_uv=False)[0]
 
 
+def trca_filter(trials):
+    """Nakanishi 2018: w maximising inter-trial covariance S over the variance Q (centred trials)."""
+    xs = [x - x.mean(1, keepdims=True) for x in trials]
+    total = sum(xs)
+    s = total @ total.T - sum(x @ x.T for x in xs)
+    q = sum(x @ x.T for x in xs)
+    vals, vecs = linalg.eigh(s, q)
+    return vecs[:, np.argmax(vals)]
+
+
+def corr(a, b):
+    return float(np.corrcoef(a.ravel(), b.ravel())[0, 1])
+
+
+def trca_leave_one_out(windows, labels, notch, n_classes):
+    """Each trial scored by TRCA and ensemble TRCA fitted on all the other trials."""
+    # Notched and centred per channel: only the response's shape matters, not DC offsets (which
+    # would otherwise weigh on the ensemble's concatenated correlation).
+    x = signal.sosfiltfilt(notch, windows, axis=2)
+    x = x - x.mean(axis=2, keepdims=True)
+    plain, ensemble = [], []
+    for i in range(len(x)):
+        keep = [j for j in range(len(x)) if j != i]
+        filters, templates = [], []
+        for c in range(n_classes):
+            trials = [x[j] for j in keep if labels[j] == c]
+            filters.append(trca_filter(trials))
+            templates.append(np.mean(trials, axis=0))
+        w = np.column_stack(filters)
+        test = x[i]
+        plain.append([corr(filters[c] @ test, filters[c] @ templates[c]) for c in range(n_classes)])
+        ensemble.append([corr(w.T @ test, w.T @ templates[c]) for c in range(n_classes)])
+    return np.array(plain), np.array(ensemble)
+
+
 def main() -> None:
     d = np.load(SRC, allow_pickle=False)
     fs = float(d["fs"])
@@ -59,6 +94,7 @@ def main() -> None:
             scores += wt * np.array([cca_rho(xb, y) for y in refs]) ** 2
         fb.append(scores.tolist())
     rhos, fb = np.array(rhos), np.array(fb)
+    trca, etrca = trca_leave_one_out(windows.astype(np.float64), d["y"][picks], notch, len(freqs))
     OUT.mkdir(parents=True, exist_ok=True)
     windows.tofile(OUT / "kalunga_s01_k1_w1s.f32")
     info = {
@@ -80,11 +116,17 @@ def main() -> None:
         "predictions": rhos.argmax(1).tolist(),
         "fbcca_scores": fb.tolist(),
         "fbcca_predictions": fb.argmax(1).tolist(),
+        "trca_loo_scores": trca.tolist(),
+        "etrca_loo_scores": etrca.tolist(),
     }
     (OUT / "kalunga_s01_k1_w1s.json").write_text(json.dumps(info, indent=1))
     acc = float((rhos.argmax(1) == d["y"][picks]).mean())
     fb_acc = float((fb.argmax(1) == d["y"][picks]).mean())
-    print(f"wrote {len(picks)} trials, reference accuracy CCA {acc:.3f} FBCCA {fb_acc:.3f}")
+    y = d["y"][picks]
+    print(
+        f"wrote {len(picks)} trials, reference accuracy CCA {acc:.3f} FBCCA {fb_acc:.3f} "
+        f"TRCA {float((trca.argmax(1) == y).mean()):.3f} eTRCA {float((etrca.argmax(1) == y).mean()):.3f} (leave-one-out)"
+    )
 
 
 if __name__ == "__main__":

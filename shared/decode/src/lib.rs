@@ -13,3 +13,7 @@ pub use ssvep::{CcaConfig, CcaPlan, FbccaConfig, FbccaPlan, SsvepError};
 pub mod emg;
 
 pub use emg::{EmgError, FittedClench, window_score};
+pub mod gev;
+pub mod trca;
+
+pub use trca::{FittedTrca, TrcaConfig, TrcaError};

@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code
 
-use noir_decode::{CcaConfig, CcaPlan, FbccaConfig, FbccaPlan};
+use noir_decode::{CcaConfig, CcaPlan, FbccaConfig, FbccaPlan, FittedTrca, TrcaConfig};
 use serde_json::Value;
 
 #[test]
@@ -77,4 +77,52 @@ fn correlations_and_labels_match_the_reference() {
     }
     // Three classes: chance is 1/3; the reference decodes 9 of these 12.
     assert_eq!(n_correct, 9);
+}
+
+/// TRCA and ensemble TRCA, each trial scored by a model fitted on the other 11.
+#[test]
+fn trca_leave_one_out_matches_the_reference() {
+    let info: Value =
+        serde_json::from_str(include_str!("fixtures/kalunga_s01_k1_w1s.json")).unwrap();
+    let raw = include_bytes!("fixtures/kalunga_s01_k1_w1s.f32");
+    let samples: Vec<f64> = raw
+        .chunks_exact(4)
+        .map(|b| f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])))
+        .collect();
+    let n_channels = info["n_channels"].as_u64().unwrap() as usize;
+    let n_samples = info["n_samples"].as_u64().unwrap() as usize;
+    let trials: Vec<&[f64]> = samples.chunks_exact(n_channels * n_samples).collect();
+    let labels: Vec<usize> = info["labels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    let config = TrcaConfig {
+        sfreq_hz: info["sfreq_hz"].as_f64().unwrap(),
+        line_hz: info["line_hz"].as_f64(),
+        notch_q: info["notch_q"].as_f64().unwrap(),
+    };
+    for held_out in 0..trials.len() {
+        let keep: Vec<usize> = (0..trials.len()).filter(|&j| j != held_out).collect();
+        let train: Vec<&[f64]> = keep.iter().map(|&j| trials[j]).collect();
+        let train_labels: Vec<usize> = keep.iter().map(|&j| labels[j]).collect();
+        let model =
+            FittedTrca::fit(config.clone(), &train, &train_labels, n_channels, n_samples).unwrap();
+        for (ensemble, key) in [(false, "trca_loo_scores"), (true, "etrca_loo_scores")] {
+            let got = model.scores(trials[held_out], ensemble).unwrap();
+            let want: Vec<f64> = info[key][held_out]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (g - w).abs() < 1e-6,
+                    "trial {held_out} {key}: {got:?} vs {want:?}"
+                );
+            }
+        }
+    }
 }
