@@ -193,13 +193,18 @@ async fn start_rendering(stage: Rc<Stage>, canvas: HtmlCanvasElement) {
             return;
         }
     };
+    adopt_renderer(&stage, &mut renderer);
+    run_frame_loop(stage, renderer);
+}
+
+/// Announce a (new) renderer: DOM hook, size to its canvas, and tell the server.
+fn adopt_renderer(stage: &Stage, renderer: &mut Renderer) {
     browser::set_body_data("backend", renderer.backend().name());
     let rect = renderer.canvas().get_bounding_client_rect();
     let dpr = browser::window().map_or(1.0, |w| w.device_pixel_ratio());
     renderer.fit(rect.width(), rect.height(), dpr);
-    stage.note_renderer(&renderer);
-    send_renderer_info(&stage);
-    run_frame_loop(stage, renderer);
+    stage.note_renderer(renderer);
+    send_renderer_info(stage);
 }
 
 /// Send the renderer info if it changed since last sent (and again after every reconnect).
@@ -267,12 +272,7 @@ async fn recover(
     ));
     match old.replace_with_webgl2().await {
         Ok(mut renderer) => {
-            browser::set_body_data("backend", renderer.backend().name());
-            let rect = renderer.canvas().get_bounding_client_rect();
-            let dpr = browser::window().map_or(1.0, |w| w.device_pixel_ratio());
-            renderer.fit(rect.width(), rect.height(), dpr);
-            stage.note_renderer(&renderer);
-            send_renderer_info(&stage);
+            adopt_renderer(&stage, &mut renderer);
             *slot.borrow_mut() = Some(renderer);
         }
         Err(e) => {

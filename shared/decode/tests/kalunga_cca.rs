@@ -7,8 +7,15 @@
 use noir_decode::{CcaConfig, CcaPlan, FbccaConfig, FbccaPlan, FittedTrca, TrcaConfig};
 use serde_json::Value;
 
-#[test]
-fn correlations_and_labels_match_the_reference() {
+/// The fixture: its metadata and the windows as `(n_trials, n_channels, n_samples)` f64.
+struct Fixture {
+    info: Value,
+    samples: Vec<f64>,
+    n_channels: usize,
+    n_samples: usize,
+}
+
+fn load() -> Fixture {
     let info: Value =
         serde_json::from_str(include_str!("fixtures/kalunga_s01_k1_w1s.json")).unwrap();
     let raw = include_bytes!("fixtures/kalunga_s01_k1_w1s.f32");
@@ -20,6 +27,22 @@ fn correlations_and_labels_match_the_reference() {
     let n_channels = info["n_channels"].as_u64().unwrap() as usize;
     let n_samples = info["n_samples"].as_u64().unwrap() as usize;
     assert_eq!(samples.len(), n_trials * n_channels * n_samples);
+    Fixture {
+        info,
+        samples,
+        n_channels,
+        n_samples,
+    }
+}
+
+#[test]
+fn correlations_and_labels_match_the_reference() {
+    let Fixture {
+        info,
+        samples,
+        n_channels,
+        n_samples,
+    } = load();
     let floats = |v: &Value| -> Vec<f64> {
         v.as_array()
             .unwrap()
@@ -82,15 +105,12 @@ fn correlations_and_labels_match_the_reference() {
 /// TRCA and ensemble TRCA, each trial scored by a model fitted on the other 11.
 #[test]
 fn trca_leave_one_out_matches_the_reference() {
-    let info: Value =
-        serde_json::from_str(include_str!("fixtures/kalunga_s01_k1_w1s.json")).unwrap();
-    let raw = include_bytes!("fixtures/kalunga_s01_k1_w1s.f32");
-    let samples: Vec<f64> = raw
-        .chunks_exact(4)
-        .map(|b| f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])))
-        .collect();
-    let n_channels = info["n_channels"].as_u64().unwrap() as usize;
-    let n_samples = info["n_samples"].as_u64().unwrap() as usize;
+    let Fixture {
+        info,
+        samples,
+        n_channels,
+        n_samples,
+    } = load();
     let trials: Vec<&[f64]> = samples.chunks_exact(n_channels * n_samples).collect();
     let labels: Vec<usize> = info["labels"]
         .as_array()
