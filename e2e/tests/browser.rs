@@ -30,6 +30,26 @@ fn as_str(v: &serde_json::Value) -> String {
         .unwrap_or_else(|| v.to_string())
 }
 
+/// Open `url` in the current window and wait until the page is connected; its client id.
+async fn open_connected(b: &Browser, what: &str, url: &str) -> String {
+    b.client.goto(url).await.unwrap();
+    as_str(&b.wait_for(what, PAGE_CONNECTED, READY).await.unwrap())
+}
+
+/// Frames the current page renders in one second, by its `framesRendered` hook.
+async fn frames_in_a_second(b: &Browser) -> u64 {
+    let read = || async {
+        let v = b
+            .eval("return document.body.dataset.framesRendered")
+            .await
+            .unwrap();
+        as_str(&v).parse::<u64>().unwrap_or(0)
+    };
+    let f0 = read().await;
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    read().await.saturating_sub(f0)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pages_connect_sync_render_and_reconnect() {
     require_frontend_bundle().unwrap();
@@ -40,16 +60,13 @@ async fn pages_connect_sync_render_and_reconnect() {
     let b = Browser::launch().await.unwrap();
 
     // Participant in the first window.
-    b.client
-        .goto(&server.handle().participant_url())
-        .await
-        .unwrap();
+    let pid = open_connected(
+        &b,
+        "participant page connected",
+        &server.handle().participant_url(),
+    )
+    .await;
     let participant_win = b.client.window().await.unwrap();
-    let pid = as_str(
-        &b.wait_for("participant page connected", PAGE_CONNECTED, READY)
-            .await
-            .unwrap(),
-    );
     assert_eq!(
         b.eval("return document.body.dataset.page").await.unwrap(),
         "participant"
@@ -71,13 +88,12 @@ async fn pages_connect_sync_render_and_reconnect() {
     let win = b.client.new_window(false).await.unwrap();
     b.client.switch_to_window(win.handle.clone()).await.unwrap();
     let experimenter_win = win.handle;
-    b.client
-        .goto(&server.handle().experimenter_url())
-        .await
-        .unwrap();
-    b.wait_for("experimenter page connected", PAGE_CONNECTED, READY)
-        .await
-        .unwrap();
+    open_connected(
+        &b,
+        "experimenter page connected",
+        &server.handle().experimenter_url(),
+    )
+    .await;
     assert_eq!(
         b.eval("return document.body.dataset.page").await.unwrap(),
         "experimenter"
@@ -155,12 +171,6 @@ async fn pages_connect_sync_render_and_reconnect() {
 
     // The canvas is not blank: a bright fixation cross at the centre on a darker background,
     // and frames keep coming, reported to the server with server-time stamps.
-    let frames_at = |v: serde_json::Value| as_str(&v).parse::<u64>().unwrap_or(0);
-    let f0 = frames_at(
-        b.eval("return document.body.dataset.framesRendered")
-            .await
-            .unwrap(),
-    );
     let shot = screenshot_stats(&b.client.screenshot().await.unwrap()).unwrap();
     eprintln!("participant screenshot: {shot:?}");
     assert!(
@@ -176,13 +186,8 @@ async fn pages_connect_sync_render_and_reconnect() {
         shot.n_bright < (shot.width * shot.height / 10) as usize,
         "mostly bright: {shot:?}"
     );
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    let f1 = frames_at(
-        b.eval("return document.body.dataset.framesRendered")
-            .await
-            .unwrap(),
-    );
-    assert!(f1 >= f0 + 20, "only {} frames in a second", f1 - f0);
+    let n_frames = frames_in_a_second(&b).await;
+    assert!(n_frames >= 20, "only {n_frames} frames in a second");
     let frames = hub
         .snapshot()
         .into_iter()
@@ -281,23 +286,21 @@ async fn pages_reconnect_after_a_server_restart() {
     let server = TestServer::start().await.unwrap();
     let port = server.addr().port();
     let b = Browser::launch().await.unwrap();
-    b.client
-        .goto(&server.handle().participant_url())
-        .await
-        .unwrap();
+    open_connected(
+        &b,
+        "participant page connected",
+        &server.handle().participant_url(),
+    )
+    .await;
     let participant_win = b.client.window().await.unwrap();
-    b.wait_for("participant page connected", PAGE_CONNECTED, READY)
-        .await
-        .unwrap();
     let win = b.client.new_window(false).await.unwrap();
     b.client.switch_to_window(win.handle.clone()).await.unwrap();
-    b.client
-        .goto(&server.handle().experimenter_url())
-        .await
-        .unwrap();
-    b.wait_for("experimenter page connected", PAGE_CONNECTED, READY)
-        .await
-        .unwrap();
+    open_connected(
+        &b,
+        "experimenter page connected",
+        &server.handle().experimenter_url(),
+    )
+    .await;
 
     server.shutdown().await.unwrap();
     b.wait_for(
@@ -358,15 +361,12 @@ async fn participant_takes_webgpu_when_offered_and_survives_losing_its_device() 
     let server = TestServer::start().await.unwrap();
     let hub = std::sync::Arc::clone(server.handle().hub());
     let b = Browser::launch_with_webgpu().await.unwrap();
-    b.client
-        .goto(&server.handle().participant_url())
-        .await
-        .unwrap();
-    let pid = as_str(
-        &b.wait_for("participant page connected", PAGE_CONNECTED, READY)
-            .await
-            .unwrap(),
-    );
+    let pid = open_connected(
+        &b,
+        "participant page connected",
+        &server.handle().participant_url(),
+    )
+    .await;
     let pid: u64 = pid.parse().unwrap();
     // With an adapter on offer the page must have taken the WebGPU path first.
     let t0 = Instant::now();
@@ -400,22 +400,10 @@ async fn participant_takes_webgpu_when_offered_and_survives_losing_its_device() 
     )
     .await
     .unwrap();
-    let frames = |v: serde_json::Value| as_str(&v).parse::<u64>().unwrap_or(0);
-    let f0 = frames(
-        b.eval("return document.body.dataset.framesRendered")
-            .await
-            .unwrap(),
-    );
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    let f1 = frames(
-        b.eval("return document.body.dataset.framesRendered")
-            .await
-            .unwrap(),
-    );
+    let n_frames = frames_in_a_second(&b).await;
     assert!(
-        f1 >= f0 + 20,
-        "only {} frames in a second on {want}",
-        f1 - f0
+        n_frames >= 20,
+        "only {n_frames} frames in a second on {want}"
     );
     let row = hub
         .snapshot()

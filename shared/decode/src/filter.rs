@@ -75,18 +75,6 @@ fn check_sfreq(sfreq_hz: f64) -> Result<(), FilterError> {
 }
 
 impl Sos {
-    /// From explicit sections (each normalised so `a0 == 1`).
-    pub fn from_sections(sections: Vec<Section>) -> Self {
-        let sections = sections
-            .into_iter()
-            .map(|s| {
-                let a0 = s[3];
-                [s[0] / a0, s[1] / a0, s[2] / a0, 1.0, s[4] / a0, s[5] / a0]
-            })
-            .collect();
-        Self { sections }
-    }
-
     pub fn sections(&self) -> &[Section] {
         &self.sections
     }
@@ -245,6 +233,15 @@ impl Sos {
                 2.0 * gain - 1.0,
             ]],
         })
+    }
+
+    /// The mains notch a decoder applies first, when it has a line frequency configured.
+    pub fn optional_notch(
+        line_hz: Option<f64>,
+        q: f64,
+        sfreq_hz: f64,
+    ) -> Result<Option<Self>, FilterError> {
+        line_hz.map(|f| Self::notch(f, q, sfreq_hz)).transpose()
     }
 
     /// Complex frequency response at `freq_hz` (scipy `sosfreqz` at one point).
@@ -408,6 +405,19 @@ mod tests {
         y
     }
 
+    /// The paper's 8-30 Hz MI band-pass at 250 Hz.
+    fn mi_bandpass() -> Sos {
+        Sos::butter(
+            4,
+            Band::Bandpass {
+                low_hz: 8.0,
+                high_hz: 30.0,
+            },
+            250.0,
+        )
+        .unwrap()
+    }
+
     fn signal(n: usize) -> Vec<f64> {
         (0..n)
             .map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0 + (i as f64 * 0.3).sin())
@@ -416,15 +426,7 @@ mod tests {
 
     #[test]
     fn transposed_form_matches_the_direct_form_oracle() {
-        let sos = Sos::butter(
-            4,
-            Band::Bandpass {
-                low_hz: 8.0,
-                high_hz: 30.0,
-            },
-            250.0,
-        )
-        .unwrap();
+        let sos = mi_bandpass();
         let x = signal(500);
         let fast = sos.filter(&x);
         let slow = direct_form(&sos, &x);
@@ -462,15 +464,7 @@ mod tests {
 
     #[test]
     fn streaming_in_blocks_equals_filtering_at_once() {
-        let sos = Sos::butter(
-            4,
-            Band::Bandpass {
-                low_hz: 8.0,
-                high_hz: 30.0,
-            },
-            250.0,
-        )
-        .unwrap();
+        let sos = mi_bandpass();
         let (a, b) = (
             signal(700),
             signal(700).iter().map(|v| -2.0 * v).collect::<Vec<_>>(),
@@ -494,6 +488,11 @@ mod tests {
         }
         assert_eq!(got.0, want_a);
         assert_eq!(got.1, want_b);
+        // After a reset the filter starts from rest again.
+        f.reset();
+        let mut again: Vec<f64> = a.iter().chain(&b).copied().collect();
+        f.process(&mut again).unwrap();
+        assert_eq!(&again[..700], want_a.as_slice());
         assert!(matches!(
             f.process(&mut [0.0; 3]),
             Err(FilterError::Shape { .. })

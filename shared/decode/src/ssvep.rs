@@ -121,10 +121,7 @@ impl CcaPlan {
         if n_samples <= n_refs {
             return Err(SsvepError::WindowTooShort { n_samples, n_refs });
         }
-        let notch = match config.line_hz {
-            Some(line_hz) => Some(Sos::notch(line_hz, config.notch_q, config.sfreq_hz)?),
-            None => None,
-        };
+        let notch = Sos::optional_notch(config.line_hz, config.notch_q, config.sfreq_hz)?;
         let reference_bases = config
             .freqs_hz
             .iter()
@@ -157,20 +154,7 @@ impl CcaPlan {
     /// channel-major window.
     pub fn correlations(&self, window: &[f64], n_channels: usize) -> Result<Vec<f64>, SsvepError> {
         let n_samples = self.n_samples;
-        if n_channels == 0 || window.len() != n_channels * n_samples {
-            return Err(SsvepError::Shape {
-                n_values: window.len(),
-                n_channels,
-                n_samples,
-            });
-        }
-        if let Some((i, &value)) = window.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(SsvepError::NotFinite {
-                channel: i / n_samples,
-                sample: i % n_samples,
-                value,
-            });
-        }
+        check_window(window, n_channels, n_samples)?;
         // (n_samples, n_channels): column c is channel c, notched when configured.
         let mut x = DMatrix::from_column_slice(n_samples, n_channels, window);
         if let Some(notch) = &self.notch {
@@ -200,6 +184,25 @@ impl CcaPlan {
     pub fn rank(&self, window: &[f64], n_channels: usize) -> Result<Vec<(usize, f64)>, SsvepError> {
         Ok(ranked(self.correlations(window, n_channels)?))
     }
+}
+
+/// A `(n_channels, n_samples)` window of finite samples, or the error saying what is wrong.
+fn check_window(window: &[f64], n_channels: usize, n_samples: usize) -> Result<(), SsvepError> {
+    if n_channels == 0 || window.len() != n_channels * n_samples {
+        return Err(SsvepError::Shape {
+            n_values: window.len(),
+            n_channels,
+            n_samples,
+        });
+    }
+    if let Some((i, &value)) = window.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(SsvepError::NotFinite {
+            channel: i / n_samples,
+            sample: i % n_samples,
+            value,
+        });
+    }
+    Ok(())
 }
 
 /// `(target index, score)` pairs, best first.
@@ -257,10 +260,7 @@ impl FbccaPlan {
             return Err(SsvepError::NoBands);
         }
         let sfreq_hz = config.cca.sfreq_hz;
-        let notch = match config.cca.line_hz {
-            Some(line_hz) => Some(Sos::notch(line_hz, config.cca.notch_q, sfreq_hz)?),
-            None => None,
-        };
+        let notch = Sos::optional_notch(config.cca.line_hz, config.cca.notch_q, sfreq_hz)?;
         let bands = (1..=config.n_bands)
             .map(|n| {
                 let band = crate::filter::Band::Bandpass {
@@ -284,13 +284,7 @@ impl FbccaPlan {
     /// Weighted score of each target, in target order.
     pub fn scores(&self, window: &[f64], n_channels: usize) -> Result<Vec<f64>, SsvepError> {
         let n_samples = self.cca.n_samples();
-        if n_channels == 0 || window.len() != n_channels * n_samples {
-            return Err(SsvepError::Shape {
-                n_values: window.len(),
-                n_channels,
-                n_samples,
-            });
-        }
+        check_window(window, n_channels, n_samples)?;
         let mut notched = window.to_vec();
         if let Some(notch) = &self.notch {
             for channel in notched.chunks_exact_mut(n_samples) {

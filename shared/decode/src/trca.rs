@@ -22,6 +22,12 @@ pub struct TrcaConfig {
     pub notch_q: f64,
 }
 
+impl TrcaConfig {
+    fn notch(&self) -> Result<Option<Sos>, FilterError> {
+        Sos::optional_notch(self.line_hz, self.notch_q, self.sfreq_hz)
+    }
+}
+
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum TrcaError {
     #[error("{n_trials} trials but {n_labels} labels")]
@@ -69,7 +75,7 @@ pub struct FittedTrca {
 
 /// Notch (if configured) and centre each channel: `(n_samples, n_channels)`.
 fn prepare(
-    config: &TrcaConfig,
+    notch: Option<&Sos>,
     trial: usize,
     x: &[f64],
     n_channels: usize,
@@ -91,13 +97,9 @@ fn prepare(
             value,
         });
     }
-    let notch = match config.line_hz {
-        Some(line_hz) => Some(Sos::notch(line_hz, config.notch_q, config.sfreq_hz)?),
-        None => None,
-    };
     let mut m = DMatrix::from_column_slice(n_samples, n_channels, x);
     for mut col in m.column_iter_mut() {
-        if let Some(notch) = &notch {
+        if let Some(notch) = notch {
             let filtered = notch.filtfilt(col.as_slice())?;
             col.copy_from_slice(&filtered);
         }
@@ -141,10 +143,11 @@ impl FittedTrca {
             });
         }
         let n_classes = labels.iter().max().map_or(0, |m| m + 1);
+        let notch = config.notch()?;
         let prepared: Vec<DMatrix<f64>> = trials
             .iter()
             .enumerate()
-            .map(|(i, x)| prepare(&config, i, x, n_channels, n_samples))
+            .map(|(i, x)| prepare(notch.as_ref(), i, x, n_channels, n_samples))
             .collect::<Result<_, _>>()?;
         let mut filters = Vec::with_capacity(n_classes);
         let mut templates = Vec::with_capacity(n_classes);
@@ -213,7 +216,8 @@ impl FittedTrca {
     /// Correlation with each class: plain TRCA (each class's own filter) or ensemble TRCA
     /// (every class's filter) when `ensemble`.
     pub fn scores(&self, window: &[f64], ensemble: bool) -> Result<Vec<f64>, TrcaError> {
-        let x = prepare(&self.config, 0, window, self.n_channels, self.n_samples)?;
+        let notch = self.config.notch()?;
+        let x = prepare(notch.as_ref(), 0, window, self.n_channels, self.n_samples)?;
         let all: Vec<usize> = (0..self.n_classes()).collect();
         Ok((0..self.n_classes())
             .map(|c| {

@@ -15,6 +15,17 @@ struct Fixture {
     n_samples: usize,
 }
 
+/// Every value within `tol` of the reference (relative beyond magnitude 1).
+fn assert_close(what: &str, got: &[f64], want: &[f64], tol: f64) {
+    assert_eq!(got.len(), want.len(), "{what}");
+    for (g, w) in got.iter().zip(want) {
+        assert!(
+            (g - w).abs() < tol * w.abs().max(1.0),
+            "{what}: {got:?} vs reference {want:?}"
+        );
+    }
+}
+
 fn load() -> Fixture {
     let info: Value =
         serde_json::from_str(include_str!("fixtures/kalunga_s01_k1_w1s.json")).unwrap();
@@ -69,12 +80,7 @@ fn correlations_and_labels_match_the_reference() {
     for (trial, window) in samples.chunks_exact(n_channels * n_samples).enumerate() {
         let rho = plan.correlations(window, n_channels).unwrap();
         let want = floats(&info["rho"][trial]);
-        for (got, want) in rho.iter().zip(&want) {
-            assert!(
-                (got - want).abs() < 1e-9,
-                "trial {trial}: rho {rho:?} vs reference {want:?}"
-            );
-        }
+        assert_close(&format!("trial {trial} CCA"), &rho, &want, 1e-9);
         let best = plan.rank(window, n_channels).unwrap()[0].0 as u64;
         assert_eq!(
             best,
@@ -85,12 +91,7 @@ fn correlations_and_labels_match_the_reference() {
 
         let scores = fbcca.scores(window, n_channels).unwrap();
         let want = floats(&info["fbcca_scores"][trial]);
-        for (got, want) in scores.iter().zip(&want) {
-            assert!(
-                (got - want).abs() < 1e-9 * want.abs().max(1.0),
-                "trial {trial}: FBCCA {scores:?} vs reference {want:?}"
-            );
-        }
+        assert_close(&format!("trial {trial} FBCCA"), &scores, &want, 1e-9);
         let best = fbcca.rank(window, n_channels).unwrap()[0].0 as u64;
         assert_eq!(
             best,
@@ -137,12 +138,7 @@ fn trca_leave_one_out_matches_the_reference() {
                 .iter()
                 .map(|v| v.as_f64().unwrap())
                 .collect();
-            for (g, w) in got.iter().zip(&want) {
-                assert!(
-                    (g - w).abs() < 1e-6,
-                    "trial {held_out} {key}: {got:?} vs {want:?}"
-                );
-            }
+            assert_close(&format!("trial {held_out} {key}"), &got, &want, 1e-6);
         }
     }
 }
