@@ -34,7 +34,7 @@ async fn bad_frames_get_an_error_and_the_connection_survives() {
         .unwrap();
     let (mut p, _) = WsClient::join(&url, Role::Participant, None).await.unwrap();
 
-    p.send_text("{\"v\":1,\n\"type\": clock_ping}".into())
+    p.send_text("{\"v\":2,\n\"type\": clock_ping}".into())
         .await
         .unwrap();
     let m = expect_error(&mut p, ErrorCode::Malformed).await;
@@ -46,7 +46,7 @@ async fn bad_frames_get_an_error_and_the_connection_survives() {
     assert!(m.contains("an array"), "{m}");
 
     let big = format!(
-        r#"{{"v":1,"type":"clock_ping","pad":"{}"}}"#,
+        r#"{{"v":2,"type":"clock_ping","pad":"{}"}}"#,
         "x".repeat(MAX_MESSAGE_BYTES)
     );
     p.send_text(big).await.unwrap();
@@ -54,13 +54,13 @@ async fn bad_frames_get_an_error_and_the_connection_survives() {
     assert!(m.contains("1048576"), "{m}");
     p.ping(2).await.unwrap();
 
-    p.send_text(r#"{"v":1,"type":"self_destruct"}"#.into())
+    p.send_text(r#"{"v":2,"type":"self_destruct"}"#.into())
         .await
         .unwrap();
     let m = expect_error(&mut p, ErrorCode::UnknownType).await;
     assert!(m.contains("self_destruct"), "{m}");
 
-    p.send_text(r#"{"v":1,"type":"clock_ping","seq":"x","t_client_tx_us":1}"#.into())
+    p.send_text(r#"{"v":2,"type":"clock_ping","seq":"x","t_client_tx_us":1}"#.into())
         .await
         .unwrap();
     let m = expect_error(&mut p, ErrorCode::InvalidMessage).await;

@@ -154,6 +154,7 @@ mod tests {
             clock: None,
             renderer: None,
             frames: None,
+            refresh: None,
             hidden: false,
         };
         let row = ClientRow::new(&c);

@@ -8,6 +8,7 @@
 use std::collections::VecDeque;
 
 use noir_protocol::clock::{ClockEstimate, ClockEstimator, ClockEstimatorConfig, ClockSample};
+use noir_protocol::stimulus::FrameRecord;
 use noir_protocol::{ClientId, ClientMessage, ErrorCode, Role, ServerEvent, ServerMessage};
 
 use crate::backoff::{Backoff, BackoffPolicy, Retry};
@@ -54,8 +55,17 @@ impl LinkConfig {
     }
 }
 
+/// One presented frame on the client clock; [`Report::stamp`] maps it onto the server clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClientFrame {
+    pub index: u64,
+    pub t_present_client_us: i64,
+    pub n_missed_before: u32,
+    pub intensities: Vec<f32>,
+}
+
 /// Something the page observed at a client-clock time; sent once it can be stamped in server time.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Report {
     /// A `show_status` with this `seq` became visible.
     Ack {
@@ -71,6 +81,22 @@ pub enum Report {
         t_client_us: i64,
     },
     Frames(FramePeriod),
+    /// A `show_screen` with this `seq` became visible on frame `frame_index`.
+    ScreenShown {
+        seq: u32,
+        frame_index: u64,
+        t_shown_client_us: i64,
+    },
+    /// Frames presented while screen `screen_seq` was up.
+    FrameLog {
+        screen_seq: u32,
+        frames: Vec<ClientFrame>,
+    },
+    TrialInvalidated {
+        screen_seq: u32,
+        reason: String,
+        t_client_us: i64,
+    },
 }
 
 impl Report {
@@ -97,6 +123,36 @@ impl Report {
             },
             Report::Frames(period) => ClientMessage::FrameReport {
                 stats: period.to_wire(estimate),
+            },
+            Report::ScreenShown {
+                seq,
+                frame_index,
+                t_shown_client_us,
+            } => ClientMessage::ScreenShown {
+                seq: *seq,
+                frame_index: *frame_index,
+                t_shown_server_us: estimate.server_from_client_us(*t_shown_client_us),
+            },
+            Report::FrameLog { screen_seq, frames } => ClientMessage::FrameLog {
+                screen_seq: *screen_seq,
+                frames: frames
+                    .iter()
+                    .map(|f| FrameRecord {
+                        index: f.index,
+                        t_present_server_us: estimate.server_from_client_us(f.t_present_client_us),
+                        n_missed_before: f.n_missed_before,
+                        intensities: f.intensities.clone(),
+                    })
+                    .collect(),
+            },
+            Report::TrialInvalidated {
+                screen_seq,
+                reason,
+                t_client_us,
+            } => ClientMessage::TrialInvalidated {
+                screen_seq: *screen_seq,
+                reason: reason.clone(),
+                t_server_us: estimate.server_from_client_us(*t_client_us),
             },
         }
     }
@@ -303,6 +359,9 @@ impl Link {
                 effects.push(Effect::Deliver(event.clone()));
             }
             ServerMessage::ShowStatus { .. }
+            | ServerMessage::LoadScene { .. }
+            | ServerMessage::ShowScreen { .. }
+            | ServerMessage::MeasureRefresh { .. }
             | ServerMessage::Dashboard { .. }
             | ServerMessage::Log { .. } => {
                 effects.push(Effect::Deliver(event));
@@ -753,7 +812,7 @@ mod tests {
     #[test]
     fn garbage_frames_are_warned_about_and_ignored() {
         let mut link = participant();
-        let effects = link.on_text("{\"v\":1,\"type\":\"launch\"}", 0);
+        let effects = link.on_text("{\"v\":2,\"type\":\"launch\"}", 0);
         assert!(matches!(effects.as_slice(), [Effect::Warn(w)] if w.contains("launch")));
         let ok = serde_json::to_string(&welcome(9, "r")).unwrap();
         assert!(link.on_text(&ok, 0).contains(&Effect::StartClockPings));

@@ -193,6 +193,7 @@ impl Hub {
             clock: None,
             renderer: None,
             frames: None,
+            refresh: None,
             hidden: false,
         };
         let status = {

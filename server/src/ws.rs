@@ -302,6 +302,14 @@ impl Conn {
                 )
                 .await;
             }
+            ClientMessage::SceneLoaded { .. }
+            | ClientMessage::ScreenShown { .. }
+            | ClientMessage::RefreshMeasured { .. }
+            | ClientMessage::FrameLog { .. }
+            | ClientMessage::TrialInvalidated { .. } => hub.log(
+                LogLevel::Info,
+                format!("{}: {}", self.who(), msg.kind()),
+            ),
             ClientMessage::Hello { .. } => {} // handled in on_text
         }
     }
@@ -318,6 +326,10 @@ impl Conn {
                     ),
                 );
             }
+            other => self.hub.log(
+                LogLevel::Warn,
+                format!("{}: {other:?} is not available in this build", self.who()),
+            ),
         }
     }
 }

@@ -54,6 +54,11 @@ pub const CLIENT_KINDS: &[&str] = &[
     "ack",
     "key_pressed",
     "visibility_changed",
+    "scene_loaded",
+    "screen_shown",
+    "refresh_measured",
+    "frame_log",
+    "trial_invalidated",
     "control",
 ];
 
@@ -62,6 +67,9 @@ pub const SERVER_KINDS: &[&str] = &[
     "welcome",
     "clock_pong",
     "show_status",
+    "load_scene",
+    "show_screen",
+    "measure_refresh",
     "dashboard",
     "log",
     "error",
@@ -152,7 +160,7 @@ mod tests {
     #[test]
     fn decodes_a_valid_hello() {
         let m = decode_client(
-            r#"{"v":1,"type":"hello","role":"participant","client_name":"participant page"}"#,
+            r#"{"v":2,"type":"hello","role":"participant","client_name":"participant page"}"#,
         )
         .unwrap();
         assert_eq!(
@@ -167,7 +175,7 @@ mod tests {
 
     #[test]
     fn malformed_json_names_line_and_column() {
-        let err = decode_client("{\"v\":1,\n\"type\": hello}").unwrap_err();
+        let err = decode_client("{\"v\":2,\n\"type\": hello}").unwrap_err();
         match err {
             DecodeError::Malformed { line, column, .. } => assert_eq!((line, column), (2, 9)),
             other => panic!("expected Malformed, got {other:?}"),
@@ -185,12 +193,12 @@ mod tests {
     #[test]
     fn unknown_type_is_distinguished_from_invalid_fields() {
         assert_eq!(
-            decode_client(r#"{"v":1,"type":"launch_rockets"}"#),
+            decode_client(r#"{"v":2,"type":"launch_rockets"}"#),
             Err(DecodeError::UnknownType {
                 kind: "launch_rockets".into()
             })
         );
-        let err = decode_client(r#"{"v":1,"type":"clock_ping","seq":"one"}"#).unwrap_err();
+        let err = decode_client(r#"{"v":2,"type":"clock_ping","seq":"one"}"#).unwrap_err();
         match err {
             DecodeError::InvalidMessage { kind, reason } => {
                 assert_eq!(kind, "clock_ping");
@@ -198,17 +206,17 @@ mod tests {
             }
             other => panic!("expected InvalidMessage, got {other:?}"),
         }
-        let err = decode_client(r#"{"v":1,"type":"clock_ping","seq":1}"#).unwrap_err();
+        let err = decode_client(r#"{"v":2,"type":"clock_ping","seq":1}"#).unwrap_err();
         assert!(err.to_string().contains("t_client_tx_us"), "{err}");
-        assert_eq!(decode_client(r#"{"v":1}"#), Err(DecodeError::MissingType));
+        assert_eq!(decode_client(r#"{"v":2}"#), Err(DecodeError::MissingType));
     }
 
     #[test]
     fn wrong_or_missing_version_is_refused() {
         assert_eq!(
-            decode_client(r#"{"v":2,"type":"clock_ping","seq":1,"t_client_tx_us":5}"#),
+            decode_client(r#"{"v":99,"type":"clock_ping","seq":1,"t_client_tx_us":5}"#),
             Err(DecodeError::UnsupportedVersion {
-                got: Some(2),
+                got: Some(99),
                 want: PROTOCOL_VERSION
             })
         );
@@ -224,7 +232,7 @@ mod tests {
     #[test]
     fn oversized_is_refused_before_parsing() {
         let big = format!(
-            r#"{{"v":1,"type":"hello","pad":"{}"}}"#,
+            r#"{{"v":2,"type":"hello","pad":"{}"}}"#,
             "x".repeat(MAX_MESSAGE_BYTES)
         );
         assert!(matches!(

@@ -9,12 +9,13 @@
 pub mod clock;
 mod decode;
 mod messages;
+pub mod stimulus;
 
 pub use decode::{CLIENT_KINDS, DecodeError, SERVER_KINDS, decode_client, decode_server};
 pub use messages::*;
 
 /// Wire protocol version. Bump on any change that an older peer could not read.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Largest text frame a peer may send, in bytes (1 MiB). Larger frames are answered with an
 /// [`ErrorCode::Oversized`] error and dropped; the connection stays open.

@@ -4,6 +4,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::PROTOCOL_VERSION;
 use crate::clock::ClockEstimate;
+use crate::stimulus::{
+    CursorAxis, CursorPosition, FlickerMode, FrameRecord, MiCue, RefreshReport, Rle, SceneObject,
+    Screen,
+};
 
 /// Server-assigned id of one websocket connection; unique for the server's lifetime.
 pub type ClientId = u64;
@@ -82,6 +86,19 @@ pub enum ServerMessage {
     },
     /// Participant: show this text in the status line, then `ack` with the time it was shown.
     ShowStatus { seq: u32, text: String },
+    /// Participant: fetch this scene's image and decode its masks, then `scene_loaded`.
+    LoadScene { scene: SceneInfo },
+    /// Participant: show `screen` on the first frame presented at or after `at_server_us` (at
+    /// once when absent), then `screen_shown` with that frame's time.
+    ShowScreen {
+        seq: u32,
+        screen: Screen,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        at_server_us: Option<i64>,
+    },
+    /// Participant: measure the refresh rate over `duration_ms` of frames, then
+    /// `refresh_measured`.
+    MeasureRefresh { seq: u32, duration_ms: u32 },
     /// Experimenter: the state of every client the server knows.
     Dashboard { clients: Vec<ClientSummary> },
     /// Experimenter: one line for the log pane. A dashboard that joins first gets the recent
@@ -124,8 +141,72 @@ pub enum ClientMessage {
     KeyPressed { key: String, t_server_us: i64 },
     /// The page became hidden or visible (tab switch, minimise): stimuli were not seen meanwhile.
     VisibilityChanged { hidden: bool, t_server_us: i64 },
+    /// The scene `scene_id` is ready to show, or could not be loaded (`error`).
+    SceneLoaded {
+        scene_id: u64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        error: Option<String>,
+    },
+    /// A `show_screen` became visible on frame `frame_index`, presented at `t_shown_server_us`.
+    ScreenShown {
+        seq: u32,
+        frame_index: u64,
+        t_shown_server_us: i64,
+    },
+    /// The page's refresh measurement: answer to `measure_refresh` (its `seq`), or unasked at
+    /// page start and after a change of display (`seq` absent).
+    RefreshMeasured {
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        seq: Option<u32>,
+        report: RefreshReport,
+    },
+    /// Frames presented while the screen `screen_seq` was up, oldest first, batched.
+    FrameLog {
+        screen_seq: u32,
+        frames: Vec<FrameRecord>,
+    },
+    /// The trial on screen `screen_seq` is void: the participant may not have seen it.
+    TrialInvalidated {
+        screen_seq: u32,
+        reason: String,
+        t_server_us: i64,
+    },
     /// Experimenter only: control the session.
     Control { command: ControlCommand },
+}
+
+/// A scene as the participant page needs it: the image to fetch and one mask per object.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct SceneInfo {
+    pub scene_id: u64,
+    /// Same-origin URL of the PNG image.
+    pub image_url: String,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub objects: Vec<SceneObject>,
+}
+
+impl SceneInfo {
+    /// Check every mask fits the image.
+    pub fn validate(&self) -> Result<(), crate::stimulus::RleError> {
+        for object in &self.objects {
+            let Rle {
+                width_px,
+                height_px,
+                ..
+            } = object.mask;
+            if (width_px, height_px) != (self.width_px, self.height_px) {
+                return Err(crate::stimulus::RleError::WrongSize {
+                    width_px,
+                    height_px,
+                    image_width_px: self.width_px,
+                    image_height_px: self.height_px,
+                });
+            }
+            object.mask.validate()?;
+        }
+        Ok(())
+    }
 }
 
 /// What an experimenter may ask of the session.
@@ -134,6 +215,35 @@ pub enum ClientMessage {
 pub enum ControlCommand {
     /// Show text in every participant page's status line.
     SetParticipantStatus { text: String },
+    /// The experimenter has told the participant about flicker and photosensitivity; flicker is
+    /// allowed from now on in this server run.
+    AcknowledgePhotosensitivity,
+    /// Flicker the current scene's first `freqs_hz.len()` objects for `duration_s`, after a fresh
+    /// refresh measurement; refused when the display cannot show the set.
+    StartFlicker {
+        freqs_hz: Vec<f64>,
+        mode: FlickerMode,
+        duration_s: f64,
+    },
+    /// The MI calibration sequence: `n_blocks` blocks of `trials_per_class` trials per class in
+    /// random order (seeded).
+    RunMiCalibration {
+        classes: Vec<MiCue>,
+        n_blocks: u32,
+        trials_per_class: u32,
+        seed: u64,
+    },
+    /// The EMG calibration: three "Rest" and three "Clench" windows of 500 ms.
+    RunEmgCalibration,
+    /// Show the cursor over the current scene at `position`, moving along `axis`.
+    ShowCursor {
+        position: CursorPosition,
+        axis: CursorAxis,
+    },
+    /// Move the shown cursor by this much (fractions; clamped to the workspace).
+    MoveCursor { dx: f64, dy: f64, dz: f64 },
+    /// Stop every stimulus and sequence now.
+    Stop,
 }
 
 impl ClientMessage {
@@ -153,6 +263,11 @@ impl ClientMessage {
             ClientMessage::Ack { .. } => "ack",
             ClientMessage::KeyPressed { .. } => "key_pressed",
             ClientMessage::VisibilityChanged { .. } => "visibility_changed",
+            ClientMessage::SceneLoaded { .. } => "scene_loaded",
+            ClientMessage::ScreenShown { .. } => "screen_shown",
+            ClientMessage::RefreshMeasured { .. } => "refresh_measured",
+            ClientMessage::FrameLog { .. } => "frame_log",
+            ClientMessage::TrialInvalidated { .. } => "trial_invalidated",
             ClientMessage::Control { .. } => "control",
         }
     }
@@ -165,6 +280,9 @@ impl ServerMessage {
             ServerMessage::Welcome { .. } => "welcome",
             ServerMessage::ClockPong { .. } => "clock_pong",
             ServerMessage::ShowStatus { .. } => "show_status",
+            ServerMessage::LoadScene { .. } => "load_scene",
+            ServerMessage::ShowScreen { .. } => "show_screen",
+            ServerMessage::MeasureRefresh { .. } => "measure_refresh",
             ServerMessage::Dashboard { .. } => "dashboard",
             ServerMessage::Log { .. } => "log",
             ServerMessage::Error { .. } => "error",
@@ -231,6 +349,9 @@ pub struct ClientSummary {
     pub renderer: Option<RendererInfo>,
     /// The latest frame report, if any yet.
     pub frames: Option<FrameStats>,
+    /// The page's latest refresh measurement, if any yet.
+    #[serde(default)]
+    pub refresh: Option<RefreshReport>,
     pub hidden: bool,
 }
 

@@ -5,6 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
 use noir_protocol::clock::ClockEstimate;
+use noir_protocol::stimulus::*;
 use noir_protocol::*;
 
 fn estimate() -> ClockEstimate {
@@ -36,6 +37,80 @@ fn frames() -> FrameStats {
         median_interval_us: 16_667,
         max_interval_us: 33_334,
     }
+}
+
+fn refresh() -> RefreshReport {
+    RefreshReport {
+        refresh_hz: 60.0,
+        period_us: 16_666.7,
+        n_intervals: 59,
+        n_dropped: 1,
+        jitter_us: 40.0,
+    }
+}
+
+fn scene() -> SceneInfo {
+    SceneInfo {
+        scene_id: 2,
+        image_url: "/scenes/2.png".into(),
+        width_px: 4,
+        height_px: 2,
+        objects: vec![SceneObject {
+            object_id: "mug_1".into(),
+            label: "mug".into(),
+            mask: Rle {
+                width_px: 4,
+                height_px: 2,
+                runs: vec![1, 2, 5],
+            },
+        }],
+    }
+}
+
+fn screens() -> Vec<Screen> {
+    vec![
+        Screen::Blank,
+        Screen::Fixation,
+        Screen::Ready,
+        Screen::Cue { cue: MiCue::Legs },
+        Screen::Text {
+            text: "Clench".into(),
+        },
+        Screen::Options {
+            instruction: "Imagine the movement for the skill you want".into(),
+            options: vec![CueOption {
+                cue: MiCue::Left,
+                label: "Pick".into(),
+            }],
+        },
+        Screen::Countdown {
+            text: "Clench if incorrect".into(),
+            from_s: 3,
+        },
+        Screen::Flicker {
+            scene_id: 2,
+            mode: FlickerMode::Square,
+            targets: vec![FlickerTarget {
+                object_index: 0,
+                freq_hz: 7.5,
+                phase_rad: 0.5,
+            }],
+            contrast: 0.8,
+        },
+        Screen::Cursor {
+            scene_id: 2,
+            position: CursorPosition {
+                x: 0.5,
+                y: 0.25,
+                z: 0.0,
+            },
+            axis: CursorAxis::X,
+        },
+        Screen::PhotosensitivityWarning,
+        Screen::Stopped {
+            reason: "Escape pressed".into(),
+        },
+    ]
 }
 
 fn client_examples() -> Vec<ClientMessage> {
@@ -71,16 +146,84 @@ fn client_examples() -> Vec<ClientMessage> {
             hidden: true,
             t_server_us: 12_000_000,
         },
+        ClientMessage::SceneLoaded {
+            scene_id: 2,
+            error: None,
+        },
+        ClientMessage::ScreenShown {
+            seq: 9,
+            frame_index: 1200,
+            t_shown_server_us: 20_016_667,
+        },
+        ClientMessage::RefreshMeasured {
+            seq: Some(8),
+            report: refresh(),
+        },
+        ClientMessage::FrameLog {
+            screen_seq: 9,
+            frames: vec![FrameRecord {
+                index: 1200,
+                t_present_server_us: 20_016_667,
+                n_missed_before: 0,
+                intensities: vec![1.0, 0.0],
+            }],
+        },
+        ClientMessage::TrialInvalidated {
+            screen_seq: 9,
+            reason: "page hidden".into(),
+            t_server_us: 21_000_000,
+        },
         ClientMessage::Control {
             command: ControlCommand::SetParticipantStatus {
                 text: "Relax".into(),
             },
         },
+        ClientMessage::Control {
+            command: ControlCommand::AcknowledgePhotosensitivity,
+        },
+        ClientMessage::Control {
+            command: ControlCommand::StartFlicker {
+                freqs_hz: vec![6.0, 7.5, 8.57, 10.0],
+                mode: FlickerMode::Sine,
+                duration_s: 10.0,
+            },
+        },
+        ClientMessage::Control {
+            command: ControlCommand::RunMiCalibration {
+                classes: MiCue::ALL.to_vec(),
+                n_blocks: 4,
+                trials_per_class: 5,
+                seed: 1,
+            },
+        },
+        ClientMessage::Control {
+            command: ControlCommand::RunEmgCalibration,
+        },
+        ClientMessage::Control {
+            command: ControlCommand::ShowCursor {
+                position: CursorPosition {
+                    x: 0.5,
+                    y: 0.5,
+                    z: 0.2,
+                },
+                axis: CursorAxis::Xy,
+            },
+        },
+        ClientMessage::Control {
+            command: ControlCommand::MoveCursor {
+                dx: 0.05,
+                dy: 0.0,
+                dz: 0.0,
+            },
+        },
+        ClientMessage::Control {
+            command: ControlCommand::Stop,
+        },
     ]
 }
 
 fn server_examples() -> Vec<ServerMessage> {
-    vec![
+    [
         ServerMessage::Welcome {
             client_id: 4,
             role: Role::Participant,
@@ -97,6 +240,24 @@ fn server_examples() -> Vec<ServerMessage> {
             seq: 3,
             text: "Relax".into(),
         },
+        ServerMessage::LoadScene { scene: scene() },
+        ServerMessage::MeasureRefresh {
+            seq: 8,
+            duration_ms: 1000,
+        },
+    ]
+    .into_iter()
+    .chain(
+        screens()
+            .into_iter()
+            .enumerate()
+            .map(|(i, screen)| ServerMessage::ShowScreen {
+                seq: 10 + i as u32,
+                screen,
+                at_server_us: (i % 2 == 0).then_some(30_000_000 + i as i64 * 1_000),
+            }),
+    )
+    .chain([
         ServerMessage::Dashboard {
             clients: vec![ClientSummary {
                 client_id: 4,
@@ -108,6 +269,7 @@ fn server_examples() -> Vec<ServerMessage> {
                 clock: Some(estimate()),
                 renderer: Some(renderer()),
                 frames: Some(frames()),
+                refresh: Some(refresh()),
                 hidden: false,
             }],
         },
@@ -123,7 +285,8 @@ fn server_examples() -> Vec<ServerMessage> {
         ServerMessage::Goodbye {
             reason: "server shutting down".into(),
         },
-    ]
+    ])
+    .collect()
 }
 
 #[test]
