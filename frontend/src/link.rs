@@ -359,6 +359,7 @@ impl Link {
                 effects.push(Effect::Deliver(event.clone()));
             }
             ServerMessage::ShowStatus { .. }
+            | ServerMessage::SetStyle { .. }
             | ServerMessage::LoadScene { .. }
             | ServerMessage::ShowScreen { .. }
             | ServerMessage::MeasureRefresh { .. }

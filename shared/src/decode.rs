@@ -67,6 +67,7 @@ pub const SERVER_KINDS: &[&str] = &[
     "welcome",
     "clock_pong",
     "show_status",
+    "set_style",
     "load_scene",
     "show_screen",
     "measure_refresh",

@@ -6,7 +6,7 @@ use crate::PROTOCOL_VERSION;
 use crate::clock::ClockEstimate;
 use crate::stimulus::{
     CursorAxis, CursorPosition, FlickerMode, FrameRecord, MiCue, RefreshReport, Rle, SceneObject,
-    Screen,
+    Screen, StimulusStyle,
 };
 
 /// Server-assigned id of one websocket connection; unique for the server's lifetime.
@@ -86,6 +86,8 @@ pub enum ServerMessage {
     },
     /// Participant: show this text in the status line, then `ack` with the time it was shown.
     ShowStatus { seq: u32, text: String },
+    /// Participant: the page's colours (on join, and whenever they change).
+    SetStyle { style: StimulusStyle },
     /// Participant: fetch this scene's image and decode its masks, then `scene_loaded`.
     LoadScene { scene: SceneInfo },
     /// Participant: show `screen` on the first frame presented at or after `at_server_us` (at
@@ -280,6 +282,7 @@ impl ServerMessage {
             ServerMessage::Welcome { .. } => "welcome",
             ServerMessage::ClockPong { .. } => "clock_pong",
             ServerMessage::ShowStatus { .. } => "show_status",
+            ServerMessage::SetStyle { .. } => "set_style",
             ServerMessage::LoadScene { .. } => "load_scene",
             ServerMessage::ShowScreen { .. } => "show_screen",
             ServerMessage::MeasureRefresh { .. } => "measure_refresh",

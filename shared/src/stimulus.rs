@@ -147,6 +147,31 @@ impl Screen {
     }
 }
 
+/// Colours of the participant page, sRGB bytes; sent on join and when the config changes.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StimulusStyle {
+    /// Behind everything (text screens, the area around the scene).
+    pub background_rgb: [u8; 3],
+    /// Text, cue symbols, the fixation cross.
+    pub text_rgb: [u8; 3],
+    /// What a flickering mask blends towards at full intensity (white for luminance flicker).
+    pub flicker_rgb: [u8; 3],
+    /// The cursor.
+    pub cursor_rgb: [u8; 3],
+}
+
+impl Default for StimulusStyle {
+    /// Black background, white text and flicker, a yellow cursor: the highest contrast.
+    fn default() -> Self {
+        Self {
+            background_rgb: [0, 0, 0],
+            text_rgb: [255, 255, 255],
+            flicker_rgb: [255, 255, 255],
+            cursor_rgb: [255, 214, 0],
+        }
+    }
+}
+
 /// One selectable object of a scene: an id the robot knows, a label, and its mask.
 #[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
 pub struct SceneObject {

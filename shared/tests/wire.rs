@@ -240,6 +240,9 @@ fn server_examples() -> Vec<ServerMessage> {
             seq: 3,
             text: "Relax".into(),
         },
+        ServerMessage::SetStyle {
+            style: StimulusStyle::default(),
+        },
         ServerMessage::LoadScene { scene: scene() },
         ServerMessage::MeasureRefresh {
             seq: 8,
