@@ -83,3 +83,49 @@ pub fn listen(
         Err(e) => warn(&format!("cannot listen to {event}: {}", describe(&e))),
     }
 }
+
+/// `performance.now()` in µs with its fraction, for measuring short spans.
+pub fn now_us_f64() -> f64 {
+    window()
+        .and_then(|w| w.performance())
+        .map_or(0.0, |p| p.now() * 1e3)
+}
+
+/// `window[key] = text`, for page scripts and probes to read.
+pub fn set_window_value(key: &str, text: &str) {
+    let Some(w) = window() else {
+        return;
+    };
+    if js_sys::Reflect::set(&w, &JsValue::from_str(key), &JsValue::from_str(text)).is_err() {
+        warn(&format!("could not set window.{key}"));
+    }
+}
+
+/// Fetch an image (same origin) and let the browser decode it.
+pub async fn fetch_image_bitmap(url: &str) -> Result<web_sys::ImageBitmap, String> {
+    use wasm_bindgen::JsCast;
+    use wasm_bindgen_futures::JsFuture;
+    let w = window().ok_or("no window")?;
+    let fail = |what: &str, e: JsValue| format!("{what} {url}: {}", describe(&e));
+    let response: web_sys::Response = JsFuture::from(w.fetch_with_str(url))
+        .await
+        .map_err(|e| fail("cannot fetch", e))?
+        .dyn_into()
+        .map_err(|e| fail("not a response from", e))?;
+    if !response.ok() {
+        return Err(format!("{url}: HTTP {}", response.status()));
+    }
+    let blob: web_sys::Blob = JsFuture::from(response.blob().map_err(|e| fail("no body in", e))?)
+        .await
+        .map_err(|e| fail("cannot read", e))?
+        .dyn_into()
+        .map_err(|e| fail("not a blob from", e))?;
+    let bitmap = w
+        .create_image_bitmap_with_blob(&blob)
+        .map_err(|e| fail("cannot decode", e))?;
+    JsFuture::from(bitmap)
+        .await
+        .map_err(|e| fail("cannot decode", e))?
+        .dyn_into()
+        .map_err(|e| fail("not an image:", e))
+}

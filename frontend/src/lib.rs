@@ -2,7 +2,7 @@
 //! leptos CSR app over one typed websocket client.
 //!
 //! Layers, lowest first: pure modules ([`backoff`], [`frames`], [`format`], [`route`],
-//! [`state`], [`link`], [`render::scene`]) compile and are tested natively; `ws` wraps
+//! [`state`], [`link`], [`present`], [`render::scene`]) compile and are tested natively; `ws` wraps
 //! [`link::Link`] around a browser `WebSocket`; `render` draws with wgpu and knows nothing of
 //! leptos; `pages` are the leptos components. Browser-only code is behind
 //! `cfg(target_arch = "wasm32")`.
@@ -11,6 +11,7 @@ pub mod backoff;
 pub mod format;
 pub mod frames;
 pub mod link;
+pub mod present;
 pub mod render;
 pub mod route;
 pub mod state;

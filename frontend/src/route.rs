@@ -76,6 +76,97 @@ pub fn ws_url(page_protocol: &str, host: &str) -> String {
     format!("{scheme}://{host}{}", noir_protocol::WS_PATH)
 }
 
+/// The photodiode test pattern a participant URL asks for:
+/// `?pattern=flicker&freqs=6,7.5,8.57,10&mode=square|sine&seconds=10`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatternSpec {
+    /// One frequency fills the window; two to four go to the quadrants in reading order.
+    pub freqs_hz: Vec<f64>,
+    pub mode: noir_protocol::stimulus::FlickerMode,
+    pub seconds: f64,
+}
+
+impl PatternSpec {
+    /// `None` when the query asks for no pattern; `Err` names the bad parameter.
+    pub fn from_query(query: &str) -> Option<Result<PatternSpec, String>> {
+        let query = query.strip_prefix('?').unwrap_or(query);
+        let params: Vec<(String, String)> = query
+            .split('&')
+            .filter_map(|pair| pair.split_once('='))
+            .map(|(k, v)| (percent_decode(k), percent_decode(v)))
+            .collect();
+        let get = |key: &str| {
+            params
+                .iter()
+                .find(|(k, _)| k == key)
+                .map(|(_, v)| v.as_str())
+        };
+        let pattern = get("pattern")?;
+        Some(Self::parse(
+            pattern,
+            get("freqs"),
+            get("mode"),
+            get("seconds"),
+        ))
+    }
+
+    fn parse(
+        pattern: &str,
+        freqs: Option<&str>,
+        mode: Option<&str>,
+        seconds: Option<&str>,
+    ) -> Result<PatternSpec, String> {
+        use noir_protocol::stimulus::FlickerMode;
+        if pattern != "flicker" {
+            return Err(format!(
+                "pattern={pattern:?}: the only pattern is \"flicker\""
+            ));
+        }
+        let freqs = freqs.unwrap_or("6,7.5,8.57,10");
+        let mut freqs_hz = Vec::new();
+        for part in freqs.split(',') {
+            match part.trim().parse::<f64>() {
+                Ok(f) if f.is_finite() && f > 0.0 => freqs_hz.push(f),
+                _ => return Err(format!("freqs: {part:?} is not a positive frequency in Hz")),
+            }
+        }
+        if freqs_hz.is_empty() || freqs_hz.len() > 4 {
+            return Err(format!(
+                "freqs: {} frequencies given; the pattern shows 1 to 4",
+                freqs_hz.len()
+            ));
+        }
+        let mode = match mode.unwrap_or("square") {
+            "square" => FlickerMode::Square,
+            "sine" => FlickerMode::Sine,
+            other => return Err(format!("mode={other:?}: use square or sine")),
+        };
+        let seconds = match seconds.unwrap_or("10").parse::<f64>() {
+            Ok(s) if s.is_finite() && s > 0.0 && s <= 600.0 => s,
+            _ => {
+                return Err(format!(
+                    "seconds={:?}: give a duration in (0, 600] s",
+                    seconds.unwrap_or_default()
+                ));
+            }
+        };
+        Ok(PatternSpec {
+            freqs_hz,
+            mode,
+            seconds,
+        })
+    }
+
+    /// Grid columns and rows: one cell for one frequency, else 2 × 2.
+    pub fn grid(&self) -> (u32, u32) {
+        if self.freqs_hz.len() == 1 {
+            (1, 1)
+        } else {
+            (2, 2)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -127,5 +218,44 @@ mod tests {
     fn websocket_url_matches_the_page() {
         assert_eq!(ws_url("http:", "127.0.0.1:8080"), "ws://127.0.0.1:8080/ws");
         assert_eq!(ws_url("https:", "lab.example"), "wss://lab.example/ws");
+    }
+
+    #[test]
+    fn pattern_query() {
+        use noir_protocol::stimulus::FlickerMode;
+        assert_eq!(PatternSpec::from_query(""), None);
+        assert_eq!(PatternSpec::from_query("?foo=1"), None);
+        let spec =
+            PatternSpec::from_query("?pattern=flicker&freqs=6,7.5,8.57,10&mode=sine&seconds=10")
+                .unwrap()
+                .unwrap();
+        assert_eq!(spec.freqs_hz, [6.0, 7.5, 8.57, 10.0]);
+        assert_eq!(
+            (spec.mode, spec.seconds, spec.grid()),
+            (FlickerMode::Sine, 10.0, (2, 2))
+        );
+        let one = PatternSpec::from_query("pattern=flicker&freqs=12")
+            .unwrap()
+            .unwrap();
+        assert_eq!((one.grid(), one.mode), ((1, 1), FlickerMode::Square));
+        let err = PatternSpec::from_query("?pattern=flicker&freqs=6,x")
+            .unwrap()
+            .unwrap_err();
+        assert!(err.contains("\"x\""), "{err}");
+        assert!(
+            PatternSpec::from_query("?pattern=flicker&mode=saw")
+                .unwrap()
+                .is_err()
+        );
+        assert!(
+            PatternSpec::from_query("?pattern=flicker&freqs=1,2,3,4,5")
+                .unwrap()
+                .is_err()
+        );
+        assert!(
+            PatternSpec::from_query("?pattern=flicker&seconds=-1")
+                .unwrap()
+                .is_err()
+        );
     }
 }

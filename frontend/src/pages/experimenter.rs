@@ -76,7 +76,13 @@ pub fn ExperimenterPage() -> impl IntoView {
                 LogLevel::Info,
                 format!("joined as client {client_id} (server run {server_run_id})"),
             ),
-            ServerMessage::ClockPong { .. } | ServerMessage::ShowStatus { .. } => {}
+            // Participant-only messages.
+            ServerMessage::ClockPong { .. }
+            | ServerMessage::ShowStatus { .. }
+            | ServerMessage::SetStyle { .. }
+            | ServerMessage::LoadScene { .. }
+            | ServerMessage::ShowScreen { .. }
+            | ServerMessage::MeasureRefresh { .. } => {}
         }
     };
     let client = WsClient::connect(

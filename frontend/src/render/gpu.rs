@@ -1,4 +1,7 @@
-//! The wgpu side: adapter and surface on a canvas, one pipeline, one draw per frame.
+//! The wgpu side: adapter and surface on a canvas, one pipeline, one draw per frame: a
+//! full-screen triangle whose fragment shader composes the whole frame (see
+//! `shaders/stimulus.wgsl`). The scene image and its mask labels are textures replaced only
+//! when the scene changes; per frame only the 256-byte uniform block is written.
 
 use std::sync::Arc;
 
@@ -7,7 +10,7 @@ use web_sys::HtmlCanvasElement;
 
 use super::scene::{self, Scene};
 
-const FIXATION_WGSL: &str = include_str!("shaders/fixation.wgsl");
+const STIMULUS_WGSL: &str = include_str!("shaders/stimulus.wgsl");
 
 /// Which browser graphics API the renderer ended up on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,6 +53,14 @@ pub enum RenderError {
     Canvas { reason: String },
     #[error("the surface reported a validation error")]
     Validation,
+    #[error(
+        "scene image is {image:?} px and has {n_labels} mask labels, but the scene says {expected:?}"
+    )]
+    SceneSize {
+        image: (u32, u32),
+        expected: (u32, u32),
+        n_labels: usize,
+    },
 }
 
 /// What happened to one frame.
@@ -74,6 +85,10 @@ pub struct Renderer {
     max_dimension_px: u32,
     pipeline: wgpu::RenderPipeline,
     uniforms: wgpu::Buffer,
+    bind_group_layout: wgpu::BindGroupLayout,
+    sampler: wgpu::Sampler,
+    image: wgpu::Texture,
+    labels: wgpu::Texture,
     bind_group: wgpu::BindGroup,
     device_pixel_ratio: f64,
     /// Set by the device-lost callback. Once lost, nothing drawn reaches the screen, and the
@@ -192,29 +207,49 @@ impl Renderer {
         surface.configure(&device, &config);
 
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("fixation.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(FIXATION_WGSL.into()),
+            label: Some("stimulus.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(STIMULUS_WGSL.into()),
         });
+        let texture_entry = |binding, sample_type| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::FRAGMENT,
+            ty: wgpu::BindingType::Texture {
+                sample_type,
+                view_dimension: wgpu::TextureViewDimension::D2,
+                multisampled: false,
+            },
+            count: None,
+        };
         let bind_group_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("fixation uniforms"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
+            label: Some("stimulus bindings"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
                 },
-                count: None,
-            }],
+                texture_entry(1, wgpu::TextureSampleType::Float { filterable: true }),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 2,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+                    count: None,
+                },
+                texture_entry(3, wgpu::TextureSampleType::Uint),
+            ],
         });
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("fixation"),
+            label: Some("stimulus"),
             bind_group_layouts: &[Some(&bind_group_layout)],
             immediate_size: 0,
         });
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("fixation"),
+            label: Some("stimulus"),
             layout: Some(&layout),
             vertex: wgpu::VertexState {
                 module: &shader,
@@ -239,19 +274,37 @@ impl Renderer {
             cache: None,
         });
         let uniforms = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("fixation uniforms"),
+            label: Some("stimulus uniforms"),
             size: scene::UNIFORM_BYTES as u64,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("fixation uniforms"),
-            layout: &bind_group_layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: uniforms.as_entire_binding(),
-            }],
+        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("scene image"),
+            mag_filter: wgpu::FilterMode::Linear,
+            min_filter: wgpu::FilterMode::Linear,
+            ..Default::default()
         });
+        let image = image_texture(&device, 1, 1);
+        let labels = label_texture(&device, 1, 1);
+        queue.write_texture(
+            labels.as_image_copy(),
+            &[0],
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(1),
+                rows_per_image: None,
+            },
+            labels.size(),
+        );
+        let bind_group = make_bind_group(
+            &device,
+            &bind_group_layout,
+            &uniforms,
+            &image,
+            &sampler,
+            &labels,
+        );
         let max_dimension_px = device.limits().max_texture_dimension_2d;
         crate::browser::log(&format!(
             "renderer up: {name} on {adapter_name:?}, surface format {:?}",
@@ -268,6 +321,10 @@ impl Renderer {
             max_dimension_px,
             pipeline,
             uniforms,
+            bind_group_layout,
+            sampler,
+            image,
+            labels,
             bind_group,
             device_pixel_ratio: 1.0,
             lost,
@@ -331,8 +388,66 @@ impl Renderer {
         self.surface.configure(&self.device, &self.config);
     }
 
+    /// Replace the scene image (decoded by the browser) and its mask labels (row-major, one
+    /// byte per image pixel: 0 outside every mask, k + 1 inside target k's mask).
+    pub fn set_scene(
+        &mut self,
+        bitmap: web_sys::ImageBitmap,
+        labels: &[u8],
+        width_px: u32,
+        height_px: u32,
+    ) -> Result<(), RenderError> {
+        let expected = width_px as usize * height_px as usize;
+        if labels.len() != expected || bitmap.width() != width_px || bitmap.height() != height_px {
+            return Err(RenderError::SceneSize {
+                image: (bitmap.width(), bitmap.height()),
+                expected: (width_px, height_px),
+                n_labels: labels.len(),
+            });
+        }
+        let image = image_texture(&self.device, width_px, height_px);
+        self.queue.copy_external_image_to_texture(
+            &wgpu::CopyExternalImageSourceInfo {
+                source: wgpu::ExternalImageSource::ImageBitmap(bitmap),
+                origin: wgpu::Origin2d::ZERO,
+                flip_y: false,
+            },
+            wgpu::CopyExternalImageDestInfo {
+                texture: &image,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+                color_space: wgpu::PredefinedColorSpace::Srgb,
+                premultiplied_alpha: false,
+            },
+            image.size(),
+        );
+        let label_tex = label_texture(&self.device, width_px, height_px);
+        self.queue.write_texture(
+            label_tex.as_image_copy(),
+            labels,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(width_px),
+                rows_per_image: None,
+            },
+            label_tex.size(),
+        );
+        self.bind_group = make_bind_group(
+            &self.device,
+            &self.bind_group_layout,
+            &self.uniforms,
+            &image,
+            &self.sampler,
+            &label_tex,
+        );
+        self.image = image;
+        self.labels = label_tex;
+        Ok(())
+    }
+
     /// Draw one frame of `scene`.
-    pub fn render(&mut self, scene: &Scene) -> Result<FrameOutcome, RenderError> {
+    pub fn render(&mut self, scene: &Scene<'_>) -> Result<FrameOutcome, RenderError> {
         let frame = match self.surface.get_current_texture() {
             wgpu::CurrentSurfaceTexture::Success(frame)
             | wgpu::CurrentSurfaceTexture::Suboptimal(frame) => frame,
@@ -349,19 +464,15 @@ impl Renderer {
         let view = frame
             .texture
             .create_view(&wgpu::TextureViewDescriptor::default());
-        let [r, g, b] = scene.background.for_target(target_is_srgb);
         let (width_px, height_px) = (self.config.width, self.config.height);
-        if let Some(fixation) = &scene.fixation {
-            let rects =
-                scene::fixation_rects(fixation, width_px, height_px, self.device_pixel_ratio);
-            let bytes = scene::uniform_bytes(
-                width_px,
-                height_px,
-                &rects,
-                fixation.color.for_target(target_is_srgb),
-            );
-            self.queue.write_buffer(&self.uniforms, 0, &bytes);
-        }
+        let bytes = scene::uniform_bytes(
+            scene,
+            width_px,
+            height_px,
+            self.device_pixel_ratio,
+            target_is_srgb,
+        );
+        self.queue.write_buffer(&self.uniforms, 0, &bytes);
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -375,7 +486,8 @@ impl Renderer {
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a: 1.0 }),
+                        // The triangle covers every pixel.
+                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
                         store: wgpu::StoreOp::Store,
                     },
                 })],
@@ -384,16 +496,86 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            if scene.fixation.is_some() {
-                pass.set_pipeline(&self.pipeline);
-                pass.set_bind_group(0, &self.bind_group, &[]);
-                pass.draw(0..12, 0..1);
-            }
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.draw(0..3, 0..1);
         }
         self.queue.submit([encoder.finish()]);
         self.queue.present(frame);
         Ok(FrameOutcome::Presented)
     }
+}
+
+fn image_texture(device: &wgpu::Device, width_px: u32, height_px: u32) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: Some("scene image"),
+        size: wgpu::Extent3d {
+            width: width_px,
+            height: height_px,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        // Sampled as stored: the image's sRGB values, blended in that space like CSS does.
+        format: wgpu::TextureFormat::Rgba8Unorm,
+        // copyExternalImageToTexture needs RENDER_ATTACHMENT on its destination.
+        usage: wgpu::TextureUsages::TEXTURE_BINDING
+            | wgpu::TextureUsages::COPY_DST
+            | wgpu::TextureUsages::RENDER_ATTACHMENT,
+        view_formats: &[],
+    })
+}
+
+fn label_texture(device: &wgpu::Device, width_px: u32, height_px: u32) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: Some("mask labels"),
+        size: wgpu::Extent3d {
+            width: width_px,
+            height: height_px,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::R8Uint,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    })
+}
+
+fn make_bind_group(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    uniforms: &wgpu::Buffer,
+    image: &wgpu::Texture,
+    sampler: &wgpu::Sampler,
+    labels: &wgpu::Texture,
+) -> wgpu::BindGroup {
+    let image_view = image.create_view(&wgpu::TextureViewDescriptor::default());
+    let label_view = labels.create_view(&wgpu::TextureViewDescriptor::default());
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("stimulus bindings"),
+        layout,
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniforms.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: wgpu::BindingResource::TextureView(&image_view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 2,
+                resource: wgpu::BindingResource::Sampler(sampler),
+            },
+            wgpu::BindGroupEntry {
+                binding: 3,
+                resource: wgpu::BindingResource::TextureView(&label_view),
+            },
+        ],
+    })
 }
 
 /// Put a fresh copy of `canvas` (same id, classes, style) in its place and return it.

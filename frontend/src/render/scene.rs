@@ -1,4 +1,4 @@
-//! What one frame shows, and its layout in device pixels. Sizes are given in CSS pixels so a
+//! What one frame shows, and its layout in device pixels (pure: tested natively). Sizes are given in CSS pixels so a
 //! stimulus looks the same on any screen; the renderer scales them by `devicePixelRatio`.
 
 /// A colour as CSS writes it: sRGB-encoded components in [0, 1].
@@ -57,26 +57,87 @@ pub struct Fixation {
     pub color: Srgb,
 }
 
-/// Everything one frame shows.
+/// The most flicker targets one frame modulates (the shader's intensity array).
+pub const MAX_TARGETS: usize = 16;
+
+/// What fills the canvas under the overlays.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Scene {
-    pub background: Srgb,
-    pub fixation: Option<Fixation>,
+pub enum Layer {
+    /// Background colour only.
+    Plain,
+    /// The scene image (`width_px` × `height_px`), letterboxed, with its masks.
+    Scene { width_px: u32, height_px: u32 },
+    /// A `cols` × `rows` grid of full cells, target k in cell k (row-major): the photodiode
+    /// test pattern.
+    Pattern { cols: u32, rows: u32 },
 }
 
-impl Default for Scene {
+/// The cursor over the scene image: x, y, z as fractions (see the protocol's `CursorPosition`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CursorOverlay {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub color: Srgb,
+}
+
+/// Everything one frame shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scene<'a> {
+    pub background: Srgb,
+    /// What a mask blends towards at intensity 1.
+    pub flicker: Srgb,
+    /// Modulation depth of masks over the image, [0, 1] (the pattern always uses full depth).
+    pub contrast: f64,
+    pub layer: Layer,
+    /// Intensity of each target this frame, [0, 1]; at most [`MAX_TARGETS`] are used.
+    pub intensities: &'a [f32],
+    pub fixation: Option<Fixation>,
+    pub cursor: Option<CursorOverlay>,
+}
+
+impl Scene<'_> {
     /// Mid-grey with a white 40 × 4 CSS px fixation cross (about 1 cm on a nominal 96 dpi
     /// screen, roughly 1° of visual angle at 60 cm).
-    fn default() -> Self {
-        Self {
-            background: Srgb::MID_GREY,
-            fixation: Some(Fixation {
-                size_css_px: 40.0,
-                thickness_css_px: 4.0,
-                color: Srgb::WHITE,
-            }),
+    pub const FIXATION: Fixation = Fixation {
+        size_css_px: 40.0,
+        thickness_css_px: 4.0,
+        color: Srgb::WHITE,
+    };
+
+    pub fn plain(background: Srgb) -> Scene<'static> {
+        Scene {
+            background,
+            flicker: Srgb::WHITE,
+            contrast: 1.0,
+            layer: Layer::Plain,
+            intensities: &[],
+            fixation: None,
+            cursor: None,
         }
     }
+}
+
+/// Cursor disc radius, CSS px.
+pub const CURSOR_RADIUS_CSS_PX: f64 = 14.0;
+
+/// The image's rectangle (x, y, w, h in device px): as large as fits in the canvas with a 4 %
+/// margin and room on the right for the z gauge, centred, aspect kept.
+pub fn image_rect(image_w: u32, image_h: u32, canvas_w: u32, canvas_h: u32) -> [f32; 4] {
+    let (cw, ch) = (f64::from(canvas_w), f64::from(canvas_h));
+    let (avail_w, avail_h) = (cw * 0.86, ch * 0.92);
+    let (iw, ih) = (f64::from(image_w.max(1)), f64::from(image_h.max(1)));
+    let scale = (avail_w / iw).min(avail_h / ih);
+    let (w, h) = ((iw * scale).floor(), (ih * scale).floor());
+    let x = ((cw - w) / 2.0).floor();
+    let y = ((ch - h) / 2.0).floor();
+    [x as f32, y as f32, w as f32, h as f32]
+}
+
+/// The z gauge: a bar right of the image, 3 % of the canvas wide, as tall as the image.
+pub fn gauge_rect(image: [f32; 4], canvas_w: u32) -> [f32; 4] {
+    let w = (canvas_w as f32 * 0.03).max(6.0);
+    [image[0] + image[2] + w * 0.8, image[1], w, image[3]]
 }
 
 /// An axis-aligned rectangle in device pixels, origin at the top-left of the canvas.
@@ -131,38 +192,59 @@ pub fn fixation_rects(
     ]
 }
 
-/// Size of the shader's uniform block, bytes (see `shaders/fixation.wgsl`).
-pub const UNIFORM_BYTES: usize = 64;
+/// Size of the shader's uniform block, bytes: 16 `vec4<f32>` (see `shaders/stimulus.wgsl`).
+pub const UNIFORM_BYTES: usize = 256;
 
-/// The uniform block of `shaders/fixation.wgsl`: viewport size, the two bars, the colour, as
-/// little-endian f32 (the layout WGSL gives `vec4<f32>` fields and arrays).
+/// The uniform block of `shaders/stimulus.wgsl` for `scene` on a `width_px` × `height_px`
+/// target, as little-endian f32. Writes into a fixed array: nothing is allocated per frame.
 pub fn uniform_bytes(
+    scene: &Scene<'_>,
     width_px: u32,
     height_px: u32,
-    rects: &[RectPx; 2],
-    color: [f64; 3],
+    device_pixel_ratio: f64,
+    target_is_srgb: bool,
 ) -> [u8; UNIFORM_BYTES] {
-    let [h, v] = rects;
-    let values: [f32; 16] = [
-        width_px as f32,
-        height_px as f32,
-        0.0,
-        0.0,
-        h.x as f32,
-        h.y as f32,
-        h.width as f32,
-        h.height as f32,
-        v.x as f32,
-        v.y as f32,
-        v.width as f32,
-        v.height as f32,
-        color[0] as f32,
-        color[1] as f32,
-        color[2] as f32,
-        1.0,
-    ];
+    let mut v = [0f32; UNIFORM_BYTES / 4];
+    let rgb = |c: Srgb| c.for_target(target_is_srgb).map(|x| x as f32);
+    let n_targets = scene.intensities.len().min(MAX_TARGETS);
+    let (mode, image, grid) = match scene.layer {
+        Layer::Plain => (0.0, [0.0; 4], [1.0, 1.0]),
+        Layer::Scene {
+            width_px: iw,
+            height_px: ih,
+        } => (1.0, image_rect(iw, ih, width_px, height_px), [1.0, 1.0]),
+        Layer::Pattern { cols, rows } => (2.0, [0.0; 4], [cols.max(1) as f32, rows.max(1) as f32]),
+    };
+    v[0..4].copy_from_slice(&[width_px as f32, height_px as f32, mode, n_targets as f32]);
+    v[4..8].copy_from_slice(&image);
+    let [r, g, b] = rgb(scene.background);
+    v[8..12].copy_from_slice(&[r, g, b, scene.contrast.clamp(0.0, 1.0) as f32]);
+    let [r, g, b] = rgb(scene.flicker);
+    v[12..16].copy_from_slice(&[r, g, b, 0.0]);
+    if let (Some(cursor), Layer::Scene { .. }) = (scene.cursor, scene.layer) {
+        let radius = (CURSOR_RADIUS_CSS_PX * device_pixel_ratio) as f32;
+        let x = image[0] + image[2] * cursor.x.clamp(0.0, 1.0) as f32;
+        let y = image[1] + image[3] * cursor.y.clamp(0.0, 1.0) as f32;
+        v[16..20].copy_from_slice(&[x, y, radius, 1.0]);
+        let [r, g, b] = rgb(cursor.color);
+        v[20..24].copy_from_slice(&[r, g, b, 1.0]);
+        v[24..28].copy_from_slice(&gauge_rect(image, width_px));
+        v[28..32].copy_from_slice(&[cursor.z.clamp(0.0, 1.0) as f32, 1.0, 0.0, 0.0]);
+    }
+    if let Some(fixation) = &scene.fixation {
+        let [h, vbar] = fixation_rects(fixation, width_px, height_px, device_pixel_ratio);
+        let rect = |r: RectPx| [r.x as f32, r.y as f32, r.width as f32, r.height as f32];
+        v[32..36].copy_from_slice(&rect(h));
+        v[36..40].copy_from_slice(&rect(vbar));
+        let [r, g, b] = rgb(fixation.color);
+        v[40..44].copy_from_slice(&[r, g, b, 1.0]);
+    }
+    v[44..46].copy_from_slice(&grid);
+    for (slot, &level) in v[48..64].iter_mut().zip(&scene.intensities[..n_targets]) {
+        *slot = level.clamp(0.0, 1.0);
+    }
     let mut bytes = [0u8; UNIFORM_BYTES];
-    for (chunk, value) in bytes.chunks_exact_mut(4).zip(values) {
+    for (chunk, value) in bytes.chunks_exact_mut(4).zip(v) {
         chunk.copy_from_slice(&value.to_le_bytes());
     }
     bytes
@@ -190,7 +272,7 @@ mod tests {
             width,
             height,
         };
-        let fixation = Scene::default().fixation.unwrap();
+        let fixation = Scene::FIXATION;
         let bars = fixation_rects(&fixation, 1280, 720, 1.0);
         assert_eq!(bars, [r(620, 358, 40, 4), r(638, 340, 4, 40)]);
         // Same CSS size on a 2x screen: twice the device pixels, still centred.
@@ -228,33 +310,72 @@ mod tests {
         assert_eq!((h.width, h.height), (0, 0));
     }
 
+    fn floats(bytes: &[u8; UNIFORM_BYTES]) -> Vec<f32> {
+        bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
+    }
+
     #[test]
-    fn uniform_layout() {
-        let rects = [
-            RectPx {
-                x: 1,
-                y: 2,
-                width: 3,
-                height: 4,
+    fn uniform_layout_for_a_flickering_scene_with_a_cursor() {
+        let intensities = [1.0, 0.0, 0.25, 2.0];
+        let scene = Scene {
+            background: Srgb {
+                r: 0.0,
+                g: 0.0,
+                b: 0.0,
             },
-            RectPx {
-                x: 5,
-                y: 6,
-                width: 7,
-                height: 8,
+            flicker: Srgb::WHITE,
+            contrast: 0.8,
+            layer: Layer::Scene {
+                width_px: 640,
+                height_px: 480,
             },
-        ];
-        let bytes = uniform_bytes(640, 480, &rects, [0.25, 0.5, 1.0]);
-        let f = |i: usize| {
-            f32::from_le_bytes([
-                bytes[4 * i],
-                bytes[4 * i + 1],
-                bytes[4 * i + 2],
-                bytes[4 * i + 3],
-            ])
+            intensities: &intensities,
+            fixation: None,
+            cursor: Some(CursorOverlay {
+                x: 0.5,
+                y: 0.0,
+                z: 0.3,
+                color: Srgb::WHITE,
+            }),
         };
-        assert_eq!((f(0), f(1)), (640.0, 480.0));
-        assert_eq!((f(4), f(7), f(8), f(11)), (1.0, 4.0, 5.0, 8.0));
-        assert_eq!((f(12), f(13), f(14), f(15)), (0.25, 0.5, 1.0, 1.0));
+        let f = floats(&uniform_bytes(&scene, 1000, 800, 1.0, false));
+        assert_eq!(&f[0..4], &[1000.0, 800.0, 1.0, 4.0]);
+        // 640x480 into 860x736: width-limited, scale 1.344.
+        assert_eq!(&f[4..8], &[70.0, 77.0, 860.0, 645.0][..]);
+        assert!((f[11] - 0.8).abs() < 1e-6, "contrast");
+        assert_eq!(
+            (f[16], f[17], f[19]),
+            (500.0, 77.0, 1.0),
+            "cursor at image x 0.5"
+        );
+        assert!((f[28] - 0.3).abs() < 1e-6 && f[29] == 1.0, "gauge");
+        assert_eq!(f[43], 0.0, "no fixation");
+        assert_eq!(&f[48..52], &[1.0, 0.0, 0.25, 1.0], "clamped intensities");
+        assert_eq!(&f[52..64], &[0.0; 12][..]);
+    }
+
+    #[test]
+    fn pattern_grid_and_target_cap() {
+        let intensities = [0.5f32; 20];
+        let scene = Scene {
+            layer: Layer::Pattern { cols: 2, rows: 2 },
+            intensities: &intensities,
+            ..Scene::plain(Srgb::WHITE)
+        };
+        let f = floats(&uniform_bytes(&scene, 640, 480, 2.0, false));
+        assert_eq!((f[2], f[3]), (2.0, MAX_TARGETS as f32));
+        assert_eq!((f[44], f[45]), (2.0, 2.0));
+        assert_eq!(f[19], 0.0, "no cursor outside a scene");
+    }
+
+    #[test]
+    fn image_rect_is_centred_and_keeps_aspect() {
+        let [x, y, w, h] = image_rect(640, 480, 1920, 1080);
+        assert!((w / h - 640.0 / 480.0).abs() < 0.01);
+        assert!(((1920.0 - w) / 2.0 - x).abs() <= 1.0 && ((1080.0 - h) / 2.0 - y).abs() <= 1.0);
+        assert!(h <= 1080.0 * 0.92);
     }
 }

@@ -5,6 +5,7 @@
 //! - [`refresh`]: a robust refresh-rate estimate from requestAnimationFrame timestamps.
 //! - [`plan`]: whether a display can show a frequency set, and what it could show instead.
 //! - [`schedule`]: the MI and EMG calibration sequences and the decision prompts, as timed screens.
+//! - [`spectrum`]: the peak frequency of an unevenly sampled signal (frame logs, pixel probes).
 //! - [`cursor`]: the cursor's movement along x, then y, then z, or continuously in 2-D.
 
 pub mod cursor;
@@ -12,3 +13,4 @@ pub mod modulation;
 pub mod plan;
 pub mod refresh;
 pub mod schedule;
+pub mod spectrum;

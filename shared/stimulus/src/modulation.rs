@@ -24,7 +24,9 @@ pub fn intensity(
             0.5 * (1.0 + (std::f64::consts::TAU * freq_hz * t_since_onset_s + phase_rad).sin())
         }
         FlickerMode::Square => {
-            let frames_per_cycle = 1.0 / (freq_hz * period_s);
+            // Whole frames: square mode is only planned where the cycle is a whole number of
+            // frames (`plan`), so rounding removes the drift a measured period's error would add.
+            let frames_per_cycle = (1.0 / (freq_hz * period_s)).round().max(2.0);
             let k = (t_since_onset_s / period_s).round();
             let offset_frames = phase_rad / std::f64::consts::TAU * frames_per_cycle;
             let position = ((k + offset_frames) / frames_per_cycle).rem_euclid(1.0);
