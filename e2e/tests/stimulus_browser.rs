@@ -1,0 +1,241 @@
+//! The participant page's stimuli in headless Chromium, checked from outside the page.
+//!
+//! The photodiode test pattern runs for 10 s in each mode while an independent probe reads the
+//! canvas's pixels on every animation frame (drawImage of the stimulus canvas, not the page's
+//! own log). Each quadrant's spectral peak must sit at its assigned frequency within 0.05 Hz,
+//! and the page's frame log must agree with the probe on which frames were drawn and what they
+//! showed.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
+
+use std::time::Duration;
+
+use noir_e2e::{Browser, TestServer, init_test_logging, require_frontend_bundle};
+use noir_stimulus::spectrum::peak_hz;
+use serde::Deserialize;
+
+/// Browser tests share two cores; run them one at a time so frame timing means something.
+static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+const NOIR_HZ: [f64; 4] = [6.0, 7.5, 8.57, 10.0];
+
+/// Samples the centre of each quadrant of the stimulus canvas on every animation frame, into
+/// `window.noirProbe`, until the pattern says it is done. Injected once the page's frame loop
+/// runs, so in each tick its callback comes after the page's and reads the frame just drawn
+/// (after compositing, a WebGL canvas without preserveDrawingBuffer reads back empty).
+const PROBE_JS: &str = r#"
+const probe = { t_ms: [], rgb: [] };
+window.noirProbe = probe;
+const c = document.createElement('canvas');
+c.width = 4; c.height = 1;
+const ctx = c.getContext('2d', { willReadFrequently: true });
+function tick(t) {
+  const s = document.getElementById('stimulus');
+  if (s && s.width > 8 && document.body.dataset.framesRendered) {
+    const w = s.width, h = s.height;
+    const pts = [[w / 4, h / 4], [3 * w / 4, h / 4], [w / 4, 3 * h / 4], [3 * w / 4, 3 * h / 4]];
+    pts.forEach(([x, y], i) => ctx.drawImage(s, Math.floor(x), Math.floor(y), 1, 1, i, 0, 1, 1));
+    const d = ctx.getImageData(0, 0, 4, 1).data;
+    probe.t_ms.push(t);
+    probe.rgb.push([d[0], d[4], d[8], d[12]]);
+  }
+  if (!document.body.dataset.patternDone) requestAnimationFrame(tick);
+}
+requestAnimationFrame(tick);
+return true;
+"#;
+
+#[derive(Debug, Deserialize)]
+struct Probe {
+    t_ms: Vec<f64>,
+    rgb: Vec<[f64; 4]>,
+}
+
+#[derive(Debug, Deserialize)]
+struct PageLog {
+    t_raf_ms: Vec<f64>,
+    intensities: Vec<Vec<f64>>,
+}
+
+#[derive(Debug, Deserialize)]
+struct PageReport {
+    n_frames: usize,
+    n_dropped: u32,
+    refresh_hz: Option<f64>,
+    peaks_hz: Vec<Option<f64>>,
+}
+
+async fn run_pattern(b: &Browser, server: &TestServer, mode: &str) -> (Probe, PageLog, PageReport) {
+    let url = format!(
+        "http://{}/participant?pattern=flicker&freqs=6,7.5,8.57,10&mode={mode}&seconds=10",
+        server.addr()
+    );
+    b.client.goto(&url).await.unwrap();
+    b.wait_for(
+        "the pattern's first frames",
+        "return Number(document.body.dataset.framesRendered) > 1",
+        Duration::from_secs(30),
+    )
+    .await
+    .unwrap();
+    b.eval(PROBE_JS).await.unwrap();
+    b.wait_for(
+        "the test pattern to finish",
+        "return document.body.dataset.patternDone === '1'",
+        Duration::from_secs(40),
+    )
+    .await
+    .unwrap();
+    let probe: Probe =
+        serde_json::from_value(b.eval("return window.noirProbe").await.unwrap()).unwrap();
+    let log: PageLog = serde_json::from_str(
+        b.eval("return window.noirPatternLog")
+            .await
+            .unwrap()
+            .as_str()
+            .unwrap(),
+    )
+    .unwrap();
+    let report: PageReport = serde_json::from_str(
+        b.eval("return window.noirPatternReport")
+            .await
+            .unwrap()
+            .as_str()
+            .unwrap(),
+    )
+    .unwrap();
+    (probe, log, report)
+}
+
+/// Index in `sorted` of the value equal to `t` (rAF timestamps are shared by every callback of
+/// one tick, so equal means the same tick).
+fn find_tick(sorted: &[f64], t: f64) -> Option<usize> {
+    let i = sorted.partition_point(|&x| x < t - 0.01);
+    (i < sorted.len() && (sorted[i] - t).abs() < 0.01).then_some(i)
+}
+
+fn check_pattern(mode: &str, probe: &Probe, log: &PageLog, report: &PageReport) {
+    let n_log = log.t_raf_ms.len();
+    eprintln!(
+        "{mode}: page drew {n_log} frames ({} dropped, refresh {:?} Hz), probe saw {} ticks; \
+         page's own peaks {:?}",
+        report.n_dropped,
+        report.refresh_hz,
+        probe.t_ms.len(),
+        report.peaks_hz
+    );
+    assert_eq!(report.n_frames, n_log);
+    assert!(n_log > 450, "{mode}: only {n_log} frames in 10 s");
+
+    // The probe's view only: spectral peak of each quadrant's red channel over the pattern.
+    let t_end = log.t_raf_ms[n_log - 1];
+    let idx: Vec<usize> = (0..probe.t_ms.len())
+        .filter(|&i| probe.t_ms[i] <= t_end)
+        .collect();
+    assert!(
+        idx.len() > 450,
+        "{mode}: the probe saw only {} frames",
+        idx.len()
+    );
+    let times_s: Vec<f64> = idx.iter().map(|&i| probe.t_ms[i] * 1e-3).collect();
+    for (q, &f) in NOIR_HZ.iter().enumerate() {
+        let x: Vec<f64> = idx.iter().map(|&i| probe.rgb[i][q]).collect();
+        let lo = x.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            hi - lo > 200.0,
+            "{mode} quadrant {q}: probe saw {lo}..{hi}, no flicker"
+        );
+        let peak = peak_hz(&times_s, &x, 0.5, 30.0, 0.005).unwrap();
+        eprintln!("{mode}: quadrant {q} ({f} Hz): probe peak {peak:.3} Hz");
+        assert!(
+            (peak - f).abs() <= 0.05,
+            "{mode} quadrant {q}: peak {peak} Hz, want {f}"
+        );
+        let own = report.peaks_hz[q].unwrap();
+        assert!(
+            (own - f).abs() <= 0.05,
+            "{mode}: page's own peak {own} for {f}"
+        );
+    }
+
+    // Which frames were drawn: once the probe runs, every frame the page logged is a tick the
+    // probe saw, and every probe tick is a frame the page logged.
+    let probe_t0 = probe.t_ms[0];
+    let logged: Vec<f64> = log
+        .t_raf_ms
+        .iter()
+        .copied()
+        .filter(|&t| t >= probe_t0)
+        .collect();
+    let missing = logged
+        .iter()
+        .filter(|&&t| find_tick(&probe.t_ms, t).is_none())
+        .count();
+    let unlogged = idx
+        .iter()
+        .filter(|&&i| find_tick(&logged, probe.t_ms[i]).is_none())
+        .count();
+    eprintln!(
+        "{mode}: {missing} logged frames outside probe ticks, {unlogged} probe ticks not logged"
+    );
+    assert!(
+        missing * 100 <= logged.len() && unlogged * 100 <= idx.len(),
+        "{mode}: page log and probe disagree on which frames were drawn"
+    );
+    // What they showed: the probe reads the frame the page drew in the same tick (lag 0); lag 1
+    // is tried too, in case callback order differs.
+    let agree = |lag: usize| {
+        let mut n = 0;
+        let mut n_ok = 0;
+        for (k, &t) in log.t_raf_ms.iter().enumerate() {
+            let Some(i) = find_tick(&probe.t_ms, t) else {
+                continue;
+            };
+            let Some(rgb) = probe.rgb.get(i + lag) else {
+                continue;
+            };
+            n += 1;
+            let ok = (0..4).all(|q| (rgb[q] / 255.0 - log.intensities[k][q]).abs() < 0.03);
+            n_ok += usize::from(ok);
+        }
+        (n_ok, n)
+    };
+    let (best_ok, best_n, lag) = [0, 1]
+        .into_iter()
+        .map(|lag| {
+            let (ok, n) = agree(lag);
+            (ok, n, lag)
+        })
+        .max_by_key(|&(ok, _, _)| ok)
+        .unwrap();
+    eprintln!("{mode}: probe pixels match the page's log on {best_ok}/{best_n} frames (lag {lag})");
+    assert!(
+        best_ok * 100 >= best_n * 97,
+        "{mode}: probe and page log agree on only {best_ok} of {best_n} frames"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn photodiode_pattern_flickers_at_its_frequencies_in_both_modes() {
+    require_frontend_bundle().unwrap();
+    let _one = ONE_BROWSER.lock().await;
+    init_test_logging();
+    let server = TestServer::start().await.unwrap();
+    // Reading a WebGL canvas back stalls the (software) GPU for a copy of the whole canvas on
+    // every probe sample: a small window keeps that copy cheap enough for 60 Hz.
+    let b = Browser::launch_with(&["--window-size=320,240"])
+        .await
+        .unwrap();
+    for mode in ["square", "sine"] {
+        let (probe, log, report) = run_pattern(&b, &server, mode).await;
+        check_pattern(mode, &probe, &log, &report);
+    }
+    let cpu = b
+        .eval("return document.body.dataset.frameCpuUs")
+        .await
+        .unwrap();
+    eprintln!("frame CPU time µs (median, p99, max) at 320x240 with the probe: {cpu}");
+    b.quit().await.unwrap();
+    server.shutdown().await.unwrap();
+}
