@@ -83,6 +83,8 @@ pub struct Renderer {
     queue: wgpu::Queue,
     config: wgpu::SurfaceConfiguration,
     max_dimension_px: u32,
+    /// Pixel budget of the backing store: small on a software rasterizer.
+    max_backing_px: f64,
     pipeline: wgpu::RenderPipeline,
     uniforms: wgpu::Buffer,
     bind_group_layout: wgpu::BindGroupLayout,
@@ -306,8 +308,22 @@ impl Renderer {
             &labels,
         );
         let max_dimension_px = device.limits().max_texture_dimension_2d;
+        let software = info.device_type == wgpu::DeviceType::Cpu
+            || ["swiftshader", "llvmpipe", "software"]
+                .iter()
+                .any(|k| adapter_name.to_lowercase().contains(k));
+        let max_backing_px = if software {
+            scene::SOFTWARE_MAX_BACKING_PX
+        } else {
+            scene::HARDWARE_MAX_BACKING_PX
+        };
         crate::browser::log(&format!(
-            "renderer up: {name} on {adapter_name:?}, surface format {:?}",
+            "renderer up: {name} on {adapter_name:?}{}, surface format {:?}",
+            if software {
+                " (software: backing store capped)"
+            } else {
+                ""
+            },
             config.format
         ));
         Ok(Renderer {
@@ -319,6 +335,7 @@ impl Renderer {
             queue,
             config,
             max_dimension_px,
+            max_backing_px,
             pipeline,
             uniforms,
             bind_group_layout,
@@ -365,11 +382,19 @@ impl Renderer {
         self.device_pixel_ratio
     }
 
-    /// Follow the canvas's CSS size: backing store = CSS size × `device_pixel_ratio`, clamped to
-    /// what the device supports. Cheap when nothing changed.
+    /// Follow the canvas's CSS size: backing store = CSS size × `device_pixel_ratio`, scaled
+    /// down to the adapter's pixel budget ([`scene::SOFTWARE_MAX_BACKING_PX`] on a software
+    /// rasterizer) and clamped to what the device supports;
+    /// the browser scales the canvas up to its CSS size. Cheap when nothing changed.
     pub fn fit(&mut self, css_width: f64, css_height: f64, device_pixel_ratio: f64) {
+        let ratio = scene::backing_ratio(
+            css_width,
+            css_height,
+            device_pixel_ratio,
+            self.max_backing_px,
+        );
         let to_px = |css: f64| -> u32 {
-            let px = (css * device_pixel_ratio).round();
+            let px = (css * ratio).round();
             if px.is_finite() && px >= 1.0 {
                 (px as u32).min(self.max_dimension_px)
             } else {
@@ -377,7 +402,7 @@ impl Renderer {
             }
         };
         let (width_px, height_px) = (to_px(css_width), to_px(css_height));
-        self.device_pixel_ratio = device_pixel_ratio;
+        self.device_pixel_ratio = ratio;
         if (width_px, height_px) == (self.config.width, self.config.height) {
             return;
         }
@@ -473,6 +498,8 @@ impl Renderer {
             target_is_srgb,
         );
         self.queue.write_buffer(&self.uniforms, 0, &bytes);
+        let [r, g, b] = scene.background.for_target(target_is_srgb);
+        let clear = wgpu::Color { r, g, b, a: 1.0 };
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -486,8 +513,7 @@ impl Renderer {
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations {
-                        // The triangle covers every pixel.
-                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                        load: wgpu::LoadOp::Clear(clear),
                         store: wgpu::StoreOp::Store,
                     },
                 })],
@@ -496,9 +522,18 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.draw(0..3, 0..1);
+            // A plain background is the clear colour alone: no fragment work at all.
+            if !scene.is_plain() {
+                pass.set_pipeline(&self.pipeline);
+                pass.set_bind_group(0, &self.bind_group, &[]);
+                // Only the pixels that can differ from the background are shaded.
+                let [x, y, w, h] =
+                    scene::drawn_rect(scene, width_px, height_px, self.device_pixel_ratio);
+                if w > 0 && h > 0 {
+                    pass.set_scissor_rect(x, y, w, h);
+                    pass.draw(0..3, 0..1);
+                }
+            }
         }
         self.queue.submit([encoder.finish()]);
         self.queue.present(frame);

@@ -118,6 +118,92 @@ impl Scene<'_> {
     }
 }
 
+impl Scene<'_> {
+    /// Nothing but the background colour.
+    pub fn is_plain(&self) -> bool {
+        matches!(self.layer, Layer::Plain) && self.fixation.is_none() && self.cursor.is_none()
+    }
+}
+
+/// Most pixels the canvas's backing store gets on a software rasterizer (SwiftShader, llvmpipe:
+/// a lab PC or CI machine without a GPU), 480 × 270. Such a rasterizer spends its frame time per
+/// shaded pixel, and keeping 60 Hz matters more than sharpness: the browser scales the canvas up
+/// to the window, and text is in the DOM at full resolution. Measured on SwiftShader here: a
+/// 960 × 540 backing store held 21 frames per second with 4 flickering masks, 480 × 270 held 60.
+pub const SOFTWARE_MAX_BACKING_PX: f64 = 480.0 * 270.0;
+
+/// Most pixels with a real GPU: 4K.
+pub const HARDWARE_MAX_BACKING_PX: f64 = 3840.0 * 2160.0;
+
+/// Backing-store pixels per CSS pixel for a canvas of this CSS size: the device pixel ratio,
+/// reduced so the backing store holds at most `max_px` pixels.
+pub fn backing_ratio(css_width: f64, css_height: f64, device_pixel_ratio: f64, max_px: f64) -> f64 {
+    let dpr = if device_pixel_ratio.is_finite() && device_pixel_ratio > 0.0 {
+        device_pixel_ratio
+    } else {
+        1.0
+    };
+    let full_px = css_width * css_height * dpr * dpr;
+    if full_px.is_finite() && full_px > max_px {
+        dpr * (max_px / full_px).sqrt()
+    } else {
+        dpr
+    }
+}
+
+/// The part of the canvas the shader must run on (x, y, w, h in device px): everything for a
+/// pattern, else the union of the image with its gauge and cursor, and the fixation cross.
+pub fn drawn_rect(
+    scene: &Scene<'_>,
+    width_px: u32,
+    height_px: u32,
+    device_pixel_ratio: f64,
+) -> [u32; 4] {
+    let full = [0, 0, width_px, height_px];
+    let mut rects: [Option<[f32; 4]>; 3] = [None; 3];
+    match scene.layer {
+        Layer::Plain => {}
+        Layer::Pattern { .. } => return full,
+        Layer::Scene {
+            width_px: iw,
+            height_px: ih,
+        } => {
+            let image = image_rect(iw, ih, width_px, height_px);
+            rects[0] = Some(image);
+            if scene.cursor.is_some() {
+                let r = (CURSOR_RADIUS_CSS_PX * device_pixel_ratio) as f32 + 1.0;
+                let g = gauge_rect(image, width_px);
+                // Image and gauge, grown by the cursor's radius (it may sit on the image edge).
+                rects[1] = Some([
+                    image[0] - r,
+                    image[1] - r,
+                    g[0] + g[2] - image[0] + 2.0 * r,
+                    image[3] + 2.0 * r,
+                ]);
+            }
+        }
+    }
+    if let Some(fixation) = &scene.fixation {
+        let [h, v] = fixation_rects(fixation, width_px, height_px, device_pixel_ratio);
+        rects[2] = Some([h.x as f32, v.y as f32, h.width as f32, v.height as f32]);
+    }
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for [x, y, w, h] in rects.into_iter().flatten() {
+        x0 = x0.min(x);
+        y0 = y0.min(y);
+        x1 = x1.max(x + w);
+        y1 = y1.max(y + h);
+    }
+    if x1 <= x0 || y1 <= y0 {
+        return [0, 0, 0, 0];
+    }
+    let clamp_x = |v: f32| v.floor().clamp(0.0, width_px as f32) as u32;
+    let clamp_y = |v: f32| v.floor().clamp(0.0, height_px as f32) as u32;
+    let (ax, ay) = (clamp_x(x0), clamp_y(y0));
+    let (bx, by) = (clamp_x(x1.ceil()), clamp_y(y1.ceil()));
+    [ax, ay, bx.saturating_sub(ax), by.saturating_sub(ay)]
+}
+
 /// Cursor disc radius, CSS px.
 pub const CURSOR_RADIUS_CSS_PX: f64 = 14.0;
 
@@ -369,6 +455,58 @@ mod tests {
         assert_eq!((f[2], f[3]), (2.0, MAX_TARGETS as f32));
         assert_eq!((f[44], f[45]), (2.0, 2.0));
         assert_eq!(f[19], 0.0, "no cursor outside a scene");
+    }
+
+    #[test]
+    fn only_what_can_change_is_shaded() {
+        let scene = Scene {
+            layer: Layer::Scene {
+                width_px: 640,
+                height_px: 480,
+            },
+            ..Scene::plain(Srgb::WHITE)
+        };
+        assert_eq!(drawn_rect(&scene, 1000, 800, 1.0), [70, 77, 860, 645]);
+        let with_cursor = Scene {
+            cursor: Some(CursorOverlay {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                color: Srgb::WHITE,
+            }),
+            ..scene
+        };
+        let [x, y, w, h] = drawn_rect(&with_cursor, 1000, 800, 1.0);
+        assert!(
+            x < 70 && y < 77 && x + w > 930 && y + h > 722,
+            "{x} {y} {w} {h}"
+        );
+        let pattern = Scene {
+            layer: Layer::Pattern { cols: 2, rows: 2 },
+            ..Scene::plain(Srgb::WHITE)
+        };
+        assert_eq!(drawn_rect(&pattern, 1000, 800, 1.0), [0, 0, 1000, 800]);
+        let cross = Scene {
+            fixation: Some(Scene::FIXATION),
+            ..Scene::plain(Srgb::WHITE)
+        };
+        assert_eq!(drawn_rect(&cross, 1280, 720, 1.0), [620, 340, 40, 40]);
+    }
+
+    #[test]
+    fn backing_store_is_capped() {
+        let max = 960.0 * 540.0;
+        assert_eq!(backing_ratio(800.0, 600.0, 1.0, max), 1.0);
+        let r = backing_ratio(1920.0, 1080.0, 1.0, max);
+        assert!((r - 0.5).abs() < 1e-12, "{r}");
+        let r = backing_ratio(1920.0, 1080.0, 2.0, max);
+        assert!((r - 0.5).abs() < 1e-12, "{r}");
+        assert_eq!(backing_ratio(10.0, 10.0, f64::NAN, max), 1.0);
+        assert_eq!(
+            backing_ratio(1920.0, 1080.0, 2.0, HARDWARE_MAX_BACKING_PX),
+            2.0
+        );
+        assert!(Scene::plain(Srgb::WHITE).is_plain());
     }
 
     #[test]

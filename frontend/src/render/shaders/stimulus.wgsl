@@ -29,7 +29,7 @@ struct Uniforms {
 
 @group(0) @binding(0) var<uniform> u: Uniforms;
 @group(0) @binding(1) var image: texture_2d<f32>;
-@group(0) @binding(2) var image_sampler: sampler;
+@group(0) @binding(2) var image_sampler: sampler; // bound for a filtered path; unused now
 @group(0) @binding(3) var labels: texture_2d<u32>;
 
 @vertex
@@ -61,9 +61,11 @@ fn fs_main(@builtin(position) pos: vec4<f32>) -> @location(0) vec4<f32> {
         }
     } else if mode == 1u && inside(p, u.image_rect) {
         let uv = (p - u.image_rect.xy) / u.image_rect.zw;
-        c = textureSampleLevel(image, image_sampler, uv, 0.0).rgb;
         let dims = vec2<f32>(textureDimensions(labels));
         let texel = vec2<i32>(min(uv * dims, dims - 1.0));
+        // Nearest texel: the image is drawn near 1:1 (the backing store is capped), and an
+        // unfiltered load is several times cheaper than a filtered sample on a software GPU.
+        c = textureLoad(image, texel, 0).rgb;
         let label = textureLoad(labels, texel, 0).r;
         if label > 0u && label <= n_targets {
             c = mix(c, u.flicker.rgb * intensity(label - 1u), u.background.w);
