@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use figment::Figment;
 use figment::providers::{Format, Toml};
+use noir_protocol::stimulus::StimulusStyle;
 use serde::Deserialize;
 use thiserror::Error;
 
@@ -18,6 +19,7 @@ pub struct Config {
     pub server: ServerConfig,
     pub clock: ClockConfig,
     pub eeg: EegConfig,
+    pub stimulus: StimulusConfig,
     pub log: LogConfig,
 }
 
@@ -51,6 +53,62 @@ pub struct EegConfig {
     pub ssvep_channels: Vec<String>,
     pub mi_channels: Vec<String>,
 }
+
+/// The participant page's stimuli: flicker depth, colours, the scene at startup.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct StimulusConfig {
+    /// Peak modulation depth of a flickering mask, in [0, 1].
+    pub contrast: f64,
+    /// Colours as "#rrggbb" (see [`StimulusStyle`]).
+    pub background: RgbHex,
+    pub text: RgbHex,
+    pub flicker: RgbHex,
+    pub cursor: RgbHex,
+    /// The scene current at startup: `tabletop` (the drawn stand-in, scene 1) or `none`.
+    pub startup_scene: String,
+}
+
+impl StimulusConfig {
+    /// The colours as the page receives them in `set_style`.
+    pub fn style(&self) -> StimulusStyle {
+        StimulusStyle {
+            background_rgb: self.background.0,
+            text_rgb: self.text.0,
+            flicker_rgb: self.flicker.0,
+            cursor_rgb: self.cursor.0,
+        }
+    }
+}
+
+/// An sRGB colour written "#rrggbb" in the config.
+#[derive(Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(try_from = "String")]
+pub struct RgbHex(pub [u8; 3]);
+
+impl TryFrom<String> for RgbHex {
+    type Error = String;
+
+    fn try_from(text: String) -> Result<Self, String> {
+        let bad = || format!("{text:?} is not a colour written \"#rrggbb\" (e.g. \"#ffd600\")");
+        let hex = text.strip_prefix('#').ok_or_else(bad)?;
+        if hex.len() != 6 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(bad());
+        }
+        let byte = |i: usize| u8::from_str_radix(&hex[i..i + 2], 16).map_err(|_| bad());
+        Ok(RgbHex([byte(0)?, byte(2)?, byte(4)?]))
+    }
+}
+
+impl std::fmt::Debug for RgbHex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [r, g, b] = self.0;
+        write!(f, "\"#{r:02x}{g:02x}{b:02x}\"")
+    }
+}
+
+/// Scene sources that can be current at startup.
+pub const STARTUP_SCENES: &[&str] = &["tabletop", "none"];
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -193,6 +251,22 @@ impl Config {
                     return Err(bad(&format!("{key}[{i}]"), e.to_string()));
                 }
             }
+        }
+        let contrast = self.stimulus.contrast;
+        if !(0.0..=1.0).contains(&contrast) {
+            return Err(bad(
+                "stimulus.contrast",
+                format!("{contrast} is outside 0..=1"),
+            ));
+        }
+        if !STARTUP_SCENES.contains(&self.stimulus.startup_scene.as_str()) {
+            return Err(bad(
+                "stimulus.startup_scene",
+                format!(
+                    "{:?} is not one of {STARTUP_SCENES:?}",
+                    self.stimulus.startup_scene
+                ),
+            ));
         }
         if let Err(e) = tracing_subscriber::EnvFilter::try_new(&self.log.filter) {
             return Err(bad("log.filter", e.to_string()));
@@ -338,6 +412,54 @@ mod tests {
                 .to_string();
             assert!(line.contains(key), "{var}={value}: {line}");
         }
+    }
+
+    #[test]
+    fn stimulus_section_is_checked() {
+        let c = Config::embedded().unwrap();
+        assert_eq!(c.stimulus.style(), StimulusStyle::default());
+        assert_eq!(c.stimulus.contrast, 0.8);
+        assert_eq!(c.stimulus.startup_scene, "tabletop");
+        let ok = Config::load(None, env(&[("NOIR_STIMULUS__CURSOR", "#0A0b0C")])).unwrap();
+        assert_eq!(ok.stimulus.style().cursor_rgb, [10, 11, 12]);
+        for (var, value, key) in [
+            (
+                "NOIR_STIMULUS__BACKGROUND",
+                "#12345",
+                "`stimulus.background`",
+            ),
+            (
+                "NOIR_STIMULUS__BACKGROUND",
+                "black",
+                "`stimulus.background`",
+            ),
+            ("NOIR_STIMULUS__TEXT", "#gg0000", "`stimulus.text`"),
+            ("NOIR_STIMULUS__CONTRAST", "1.5", "`stimulus.contrast`"),
+            (
+                "NOIR_STIMULUS__STARTUP_SCENE",
+                "camera",
+                "`stimulus.startup_scene`",
+            ),
+        ] {
+            let line = Config::load(None, env(&[(var, value)]))
+                .unwrap_err()
+                .to_string();
+            assert!(line.contains(key), "{var}={value}: {line}");
+            assert!(line.contains(value), "{var}={value}: {line}");
+            assert!(!line.contains('\n'), "{line}");
+        }
+        // From a file too: the key, the value and the file are named.
+        let dir = std::env::temp_dir().join(format!("noir-config-st-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("d.toml");
+        std::fs::write(&file, "[stimulus]\nbackground = \"#00000\"\n").unwrap();
+        let line = Config::load(Some(&file), env(&[])).unwrap_err().to_string();
+        assert!(
+            line.contains("`stimulus.background`")
+                && line.contains("#00000")
+                && line.contains("d.toml"),
+            "{line}"
+        );
     }
 
     #[test]

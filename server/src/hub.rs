@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;
 
 use noir_protocol::clock::ClockEstimate;
+use noir_protocol::stimulus::RefreshReport;
 use noir_protocol::{
     ClientId, ClientSummary, ConnectionState, FrameStats, LogLevel, RendererInfo, Role,
     ServerMessage,
@@ -269,6 +270,55 @@ impl Hub {
         self.update(client_id, |s| s.hidden = hidden);
     }
 
+    /// The page's latest refresh measurement, shown on its dashboard row.
+    pub fn set_refresh(&self, client_id: ClientId, report: RefreshReport) {
+        self.update(client_id, |s| s.refresh = Some(report));
+    }
+
+    /// The latest refresh measurement this client reported, if any.
+    pub fn refresh_of(&self, client_id: ClientId) -> Option<RefreshReport> {
+        self.lock()
+            .clients
+            .get(&client_id)
+            .and_then(|e| e.summary.refresh.clone())
+    }
+
+    /// Connected participants, by id.
+    pub fn participant_ids(&self) -> Vec<ClientId> {
+        self.lock()
+            .clients
+            .values()
+            .filter(|e| e.outbox.is_some() && e.summary.role == Role::Participant)
+            .map(|e| e.summary.client_id)
+            .collect()
+    }
+
+    /// Queue `msg` for every connected participant; returns how many it was queued for. A
+    /// participant whose outbox is full loses it, and a dashboard warning names the message.
+    pub fn send_to_participants(&self, msg: &ServerMessage) -> usize {
+        let mut lagging = Vec::new();
+        let mut n_sent = 0;
+        {
+            let inner = self.lock();
+            for e in inner.clients.values() {
+                let (Some(outbox), Role::Participant) = (&e.outbox, e.summary.role) else {
+                    continue;
+                };
+                match outbox.try_send(Outgoing::Message(msg.clone())) {
+                    Ok(()) => n_sent += 1,
+                    Err(_) => lagging.push(e.summary.client_id),
+                }
+            }
+        }
+        for id in lagging {
+            self.log(
+                LogLevel::Warn,
+                format!("client {id}: outbox full, {} not sent", msg.kind()),
+            );
+        }
+        n_sent
+    }
+
     /// Every row, ordered by client id.
     pub fn snapshot(&self) -> Vec<ClientSummary> {
         self.lock()
@@ -403,6 +453,36 @@ mod tests {
         let (ltx, _lrx) = mpsc::channel(4);
         let (_, status) = h.join(Role::Participant, "late".into(), ltx);
         assert_eq!(status, Some((1, "Relax".into())));
+    }
+
+    #[test]
+    fn participant_fan_out_and_refresh_rows() {
+        let h = hub();
+        let (ptx, mut prx) = mpsc::channel(1);
+        let (etx, mut erx) = mpsc::channel(4);
+        let p = h.join(Role::Participant, "p".into(), ptx).0;
+        h.join(Role::Experimenter, "e".into(), etx);
+        assert_eq!(h.participant_ids(), vec![p]);
+        let msg = ServerMessage::MeasureRefresh {
+            seq: 1,
+            duration_ms: 1000,
+        };
+        assert_eq!(h.send_to_participants(&msg), 1);
+        assert_eq!(h.send_to_participants(&msg), 0, "outbox of one is full");
+        assert_eq!(prx.try_recv().unwrap(), Outgoing::Message(msg));
+        assert!(erx.try_recv().is_err());
+        assert_eq!(h.refresh_of(p), None);
+        let report = RefreshReport {
+            refresh_hz: 60.0,
+            period_us: 16_666.7,
+            n_intervals: 59,
+            n_dropped: 0,
+            jitter_us: 40.0,
+        };
+        h.set_refresh(p, report.clone());
+        assert_eq!(h.refresh_of(p), Some(report));
+        h.leave(p);
+        assert!(h.participant_ids().is_empty());
     }
 
     #[test]

@@ -9,6 +9,7 @@ pub mod config;
 pub mod eval;
 pub mod hub;
 pub mod recording;
+pub mod stimulus;
 pub mod ws;
 
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
@@ -18,7 +19,7 @@ use std::time::Duration;
 
 use axum::Router;
 use axum::extract::ws::WebSocketUpgrade;
-use axum::extract::{ConnectInfo, State};
+use axum::extract::{ConnectInfo, Path as UrlPath, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
@@ -30,6 +31,7 @@ use tower_http::set_header::SetResponseHeaderLayer;
 
 pub use config::{Config, ConfigError};
 pub use hub::Hub;
+pub use stimulus::Stimulus;
 
 /// Frames up to this size are read and then refused with an `oversized` error, keeping the
 /// connection; only beyond it does the transport itself close the socket (code 1009).
@@ -43,6 +45,8 @@ pub const PAGE_PATHS: &[&str] = &["/", "/participant", "/experimenter"];
 #[derive(Debug, Clone)]
 pub struct AppState {
     pub hub: Arc<Hub>,
+    /// Scenes, screens and the stimulus log.
+    pub stimulus: Arc<Stimulus>,
     /// Exact `Origin` header values allowed to open the websocket.
     pub allowed_origins: Arc<Vec<String>>,
 }
@@ -69,14 +73,21 @@ pub enum StartError {
     },
     #[error("cannot create the experimenter token: {0}")]
     Random(String),
+    #[error("config key `stimulus.startup_scene`: cannot make the {name} scene: {source}")]
+    Scene {
+        name: String,
+        source: stimulus::SceneError,
+    },
 }
 
-/// The HTTP routes: pages, static files, the websocket, and a small status endpoint.
+/// The HTTP routes: pages, static files, the websocket, scene images, and a small status
+/// endpoint.
 pub fn app(state: AppState, static_dir: &Path) -> Router {
     let index = ServeFile::new(static_dir.join("index.html"));
     let mut router = Router::new()
         .route(WS_PATH, get(ws_handler))
-        .route("/api/status", get(status_handler));
+        .route("/api/status", get(status_handler))
+        .route("/scenes/{file}", get(scene_handler));
     for path in PAGE_PATHS {
         router = router.route_service(path, index.clone());
     }
@@ -108,6 +119,26 @@ async fn status_handler(State(state): State<AppState>) -> impl IntoResponse {
     }))
 }
 
+/// `GET /scenes/{id}.png`: a stored scene's image (the URL in its `SceneInfo`).
+async fn scene_handler(State(state): State<AppState>, UrlPath(file): UrlPath<String>) -> Response {
+    let png = stimulus::scene::parse_scene_file(&file).and_then(|id| state.stimulus.scene_png(id));
+    match png {
+        Some(bytes) => (
+            [(header::CONTENT_TYPE, HeaderValue::from_static("image/png"))],
+            bytes,
+        )
+            .into_response(),
+        None => (
+            StatusCode::NOT_FOUND,
+            format!(
+                "no scene {file:?} on this server: scene images are /scenes/ID.png for the ids \
+                 sent in load_scene\n"
+            ),
+        )
+            .into_response(),
+    }
+}
+
 async fn ws_handler(
     ws: WebSocketUpgrade,
     State(state): State<AppState>,
@@ -128,12 +159,12 @@ async fn ws_handler(
             return (StatusCode::FORBIDDEN, body).into_response();
         }
     }
-    let hub = Arc::clone(&state.hub);
+    let stimulus = Arc::clone(&state.stimulus);
     ws.max_message_size(TRANSPORT_MAX_BYTES)
         .max_frame_size(TRANSPORT_MAX_BYTES)
         .on_upgrade(move |socket| async move {
             let (sink, stream) = socket.split();
-            ws::run_connection(hub, sink, stream, peer.to_string()).await;
+            ws::run_connection(stimulus, sink, stream, peer.to_string()).await;
         })
 }
 
@@ -142,6 +173,7 @@ async fn ws_handler(
 pub struct ServerHandle {
     local_addr: SocketAddr,
     hub: Arc<Hub>,
+    stimulus: Arc<Stimulus>,
     token: String,
     serve: tokio::task::JoinHandle<std::io::Result<()>>,
 }
@@ -153,6 +185,11 @@ impl ServerHandle {
 
     pub fn hub(&self) -> &Arc<Hub> {
         &self.hub
+    }
+
+    /// Scenes, the photosensitivity gate, runs and the stimulus log.
+    pub fn stimulus(&self) -> &Arc<Stimulus> {
+        &self.stimulus
     }
 
     pub fn experimenter_token(&self) -> &str {
@@ -248,10 +285,24 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
         config.clock.ping_interval_ms,
         random_hex(8)?,
     ));
+    let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
+    if config.stimulus.startup_scene == "tabletop" {
+        let scene_error = |source| StartError::Scene {
+            name: "tabletop".into(),
+            source,
+        };
+        let info = stimulus
+            .add_scene(&stimulus::Tabletop)
+            .map_err(scene_error)?;
+        stimulus
+            .set_current_scene(info.scene_id)
+            .map_err(scene_error)?;
+    }
     let mut allowed_origins = own_origins(config.server.bind, local_addr.port());
     allowed_origins.extend(config.server.allowed_origins.iter().cloned());
     let state = AppState {
         hub: Arc::clone(&hub),
+        stimulus: Arc::clone(&stimulus),
         allowed_origins: Arc::new(allowed_origins),
     };
     let router = app(state, &static_dir);
@@ -271,6 +322,7 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
     Ok(ServerHandle {
         local_addr,
         hub,
+        stimulus,
         token,
         serve,
     })

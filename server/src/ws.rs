@@ -12,13 +12,13 @@ use std::time::Duration;
 use axum::extract::ws::{CloseFrame, Message};
 use futures_util::{Sink, SinkExt, Stream, StreamExt};
 use noir_protocol::{
-    ClientId, ClientMessage, ControlCommand, ErrorCode, LogLevel, Role, ServerEvent, ServerMessage,
-    decode_client,
+    ClientId, ClientMessage, ErrorCode, LogLevel, Role, ServerEvent, ServerMessage, decode_client,
 };
 use tokio::sync::{broadcast, mpsc, watch};
 use tokio::time::{Instant, MissedTickBehavior};
 
 use crate::hub::{Hub, OUTBOX_DEPTH, Outgoing};
+use crate::stimulus::Stimulus;
 
 /// How long a new connection may take to say `hello`.
 pub const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
@@ -33,18 +33,20 @@ const CLOSE_GOING_AWAY: u16 = 1001;
 const CLOSE_POLICY: u16 = 1008;
 
 /// Serve one connection until either side ends it.
-pub async fn run_connection<S, R, E>(hub: Arc<Hub>, sink: S, mut stream: R, peer: String)
+pub async fn run_connection<S, R, E>(stimulus: Arc<Stimulus>, sink: S, mut stream: R, peer: String)
 where
     S: Sink<Message> + Unpin + Send + 'static,
     S::Error: Display,
     R: Stream<Item = Result<Message, E>> + Unpin,
     E: Display,
 {
+    let hub = Arc::clone(stimulus.hub());
     let _guard = hub.connection_guard();
     let (tx, rx) = mpsc::channel(OUTBOX_DEPTH);
     let writer = tokio::spawn(write_loop(Arc::clone(&hub), sink, rx));
     let mut conn = Conn {
         hub: Arc::clone(&hub),
+        stimulus,
         tx,
         joined: None,
         peer,
@@ -119,6 +121,7 @@ enum Flow {
 
 struct Conn {
     hub: Arc<Hub>,
+    stimulus: Arc<Stimulus>,
     tx: mpsc::Sender<Outgoing>,
     joined: Option<(ClientId, Role)>,
     peer: String,
@@ -217,8 +220,14 @@ impl Conn {
         .await;
         // After the welcome: an experimenter's writer then sends the log backlog and dashboards.
         let _ = self.tx.send(Outgoing::Joined(role)).await;
-        if let (Role::Participant, Some((seq, text))) = (role, status) {
-            self.send(ServerMessage::ShowStatus { seq, text }).await;
+        if role == Role::Participant {
+            if let Some((seq, text)) = status {
+                self.send(ServerMessage::ShowStatus { seq, text }).await;
+            }
+            // The page's colours, the current scene, and the screen to show now.
+            for msg in self.stimulus.on_participant_joined() {
+                self.send(msg).await;
+            }
         }
         self.hub.log(
             LogLevel::Info,
@@ -273,10 +282,17 @@ impl Conn {
                     self.who()
                 ),
             ),
-            ClientMessage::KeyPressed { key, t_server_us } => hub.log(
-                LogLevel::Info,
-                format!("{}: key {key:?} at t={t_server_us} µs", self.who()),
-            ),
+            ClientMessage::KeyPressed { key, t_server_us } => {
+                hub.log(
+                    LogLevel::Info,
+                    format!("{}: key {key:?} at t={t_server_us} µs", self.who()),
+                );
+                // Escape on the participant page is the participant's own stop.
+                if role == Role::Participant && key == "Escape" {
+                    self.stimulus
+                        .stop(&format!("{} pressed Escape", self.who()));
+                }
+            }
             ClientMessage::VisibilityChanged {
                 hidden,
                 t_server_us,
@@ -293,7 +309,7 @@ impl Conn {
                 hub.set_hidden(client_id, hidden);
             }
             ClientMessage::Control { command } if role == Role::Experimenter => {
-                self.on_control(command);
+                self.stimulus.control(&self.who(), command);
             }
             ClientMessage::Control { .. } => {
                 self.refuse(
@@ -306,30 +322,52 @@ impl Conn {
             | ClientMessage::ScreenShown { .. }
             | ClientMessage::RefreshMeasured { .. }
             | ClientMessage::FrameLog { .. }
-            | ClientMessage::TrialInvalidated { .. } => hub.log(
-                LogLevel::Info,
-                format!("{}: {}", self.who(), msg.kind()),
-            ),
-            ClientMessage::Hello { .. } => {} // handled in on_text
-        }
-    }
-
-    fn on_control(&self, command: ControlCommand) {
-        match command {
-            ControlCommand::SetParticipantStatus { text } => {
-                let (seq, n_sent) = self.hub.set_participant_status(&text);
-                self.hub.log(
-                    LogLevel::Info,
+            | ClientMessage::TrialInvalidated { .. }
+                if role != Role::Participant =>
+            {
+                hub.log(
+                    LogLevel::Warn,
                     format!(
-                        "{}: status #{seq} {text:?} sent to {n_sent} participant(s)",
-                        self.who()
+                        "{}: {} is a participant page's report; ignored",
+                        self.who(),
+                        msg.kind()
                     ),
                 );
             }
-            other => self.hub.log(
-                LogLevel::Warn,
-                format!("{}: {other:?} is not available in this build", self.who()),
+            ClientMessage::SceneLoaded { scene_id, error } => {
+                self.stimulus
+                    .on_scene_loaded(&self.who(), client_id, scene_id, error);
+            }
+            ClientMessage::ScreenShown {
+                seq,
+                frame_index,
+                t_shown_server_us,
+            } => self.stimulus.on_screen_shown(
+                &self.who(),
+                client_id,
+                seq,
+                frame_index,
+                t_shown_server_us,
             ),
+            ClientMessage::RefreshMeasured { seq, report } => {
+                self.stimulus
+                    .on_refresh_measured(&self.who(), client_id, seq, report);
+            }
+            ClientMessage::FrameLog { screen_seq, frames } => {
+                self.stimulus.on_frame_log(client_id, screen_seq, frames);
+            }
+            ClientMessage::TrialInvalidated {
+                screen_seq,
+                reason,
+                t_server_us,
+            } => self.stimulus.on_trial_invalidated(
+                &self.who(),
+                client_id,
+                screen_seq,
+                &reason,
+                t_server_us,
+            ),
+            ClientMessage::Hello { .. } => {} // handled in on_text
         }
     }
 }
@@ -508,7 +546,9 @@ mod tests {
         let stream = Box::pin(stream::unfold(from_client, |mut rx| async move {
             rx.recv().await.map(|m| (Ok::<_, Infallible>(m), rx))
         }));
-        let task = tokio::spawn(run_connection(hub, sink, stream, "in-memory".into()));
+        let config = crate::Config::embedded().unwrap();
+        let stimulus = Stimulus::new(hub, &config.stimulus);
+        let task = tokio::spawn(run_connection(stimulus, sink, stream, "in-memory".into()));
         (to_server, from_server, task)
     }
 
@@ -541,6 +581,19 @@ mod tests {
         assert!(matches!(
             next_event(&mut rx).await.msg,
             ServerMessage::Welcome { client_id: 1, .. }
+        ));
+        // A participant then gets its colours and, until flicker is acknowledged, the warning.
+        assert!(matches!(
+            next_event(&mut rx).await.msg,
+            ServerMessage::SetStyle { .. }
+        ));
+        assert!(matches!(
+            next_event(&mut rx).await.msg,
+            ServerMessage::ShowScreen {
+                screen: noir_protocol::stimulus::Screen::PhotosensitivityWarning,
+                at_server_us: None,
+                ..
+            }
         ));
 
         tx.send(Message::Text("not json".into())).await.unwrap();
