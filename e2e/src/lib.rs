@@ -62,10 +62,16 @@ impl TestServer {
 
     /// On a given port (0 = free), e.g. to restart on the port pages are connected to.
     pub async fn start_on(port: u16) -> Result<Self> {
+        Self::start_with(|config| config.server.port = port).await
+    }
+
+    /// On a free port, with the test settings and then `configure`'s changes.
+    pub async fn start_with(configure: impl FnOnce(&mut Config)) -> Result<Self> {
         let mut config = Config::embedded()?;
-        config.server.port = port;
+        config.server.port = 0;
         config.server.static_dir = workspace_root().join("static");
         config.server.experimenter_token = TEST_TOKEN.into();
+        configure(&mut config);
         let handle = noir_server::start(&config).await?;
         Ok(Self { handle })
     }
@@ -136,13 +142,27 @@ impl WsClient {
 
     /// The next server frame, decoded. Errors on close, timeout or an undecodable frame.
     pub async fn recv(&mut self) -> Result<ServerEvent> {
+        self.recv_within(FRAME_TIMEOUT).await
+    }
+
+    /// [`WsClient::recv`] with its own timeout (e.g. for a sequence step seconds away).
+    pub async fn recv_within(&mut self, timeout: Duration) -> Result<ServerEvent> {
+        self.next_within(timeout)
+            .await?
+            .with_context(|| format!("no frame within {timeout:?}"))
+    }
+
+    /// The next decoded frame, or `None` when none came within `timeout`.
+    async fn next_within(&mut self, timeout: Duration) -> Result<Option<ServerEvent>> {
+        let deadline = tokio::time::Instant::now() + timeout;
         loop {
-            let frame = tokio::time::timeout(FRAME_TIMEOUT, self.socket.next())
-                .await
-                .context("no frame within the timeout")?;
+            let Ok(frame) = tokio::time::timeout_at(deadline, self.socket.next()).await else {
+                return Ok(None);
+            };
             match frame {
                 Some(Ok(Message::Text(text))) => {
                     return noir_protocol::decode_server(text.as_str())
+                        .map(Some)
                         .with_context(|| format!("server sent an undecodable frame: {text}"));
                 }
                 Some(Ok(Message::Close(frame))) => bail!("server closed the socket: {frame:?}"),
@@ -166,6 +186,38 @@ impl WsClient {
             let event = self.recv().await?;
             if want(&event.msg) {
                 return Ok(event);
+            }
+        }
+    }
+
+    /// Skip frames until one matches, waiting at most `timeout` in all.
+    pub async fn recv_until_within(
+        &mut self,
+        timeout: Duration,
+        want: impl Fn(&ServerMessage) -> bool,
+    ) -> Result<ServerEvent> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+            if left.is_zero() {
+                bail!("no matching frame within {timeout:?}");
+            }
+            let event = self.recv_within(left).await?;
+            if want(&event.msg) {
+                return Ok(event);
+            }
+        }
+    }
+
+    /// Every frame that arrives during `duration` (none is fine); errors only if the socket ends.
+    pub async fn recv_for(&mut self, duration: Duration) -> Result<Vec<ServerEvent>> {
+        let deadline = tokio::time::Instant::now() + duration;
+        let mut events = Vec::new();
+        loop {
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+            match self.next_within(left).await? {
+                Some(event) => events.push(event),
+                None => return Ok(events),
             }
         }
     }
@@ -201,6 +253,64 @@ impl WsClient {
         self.recv_until(|m| matches!(m, ServerMessage::ClockPong { seq: s, .. } if *s == seq))
             .await
     }
+}
+
+/// One HTTP response, as [`http_get`] read it.
+#[derive(Debug, Clone)]
+pub struct HttpResponse {
+    pub status: u16,
+    /// Header names in lower case, in the order sent.
+    pub headers: Vec<(String, String)>,
+    pub body: Vec<u8>,
+}
+
+impl HttpResponse {
+    /// The first header of this (lower-case) name.
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+/// `GET path` over a plain HTTP/1.1 connection (`Connection: close`), body read to the end.
+pub async fn http_get(addr: SocketAddr, path: &str) -> Result<HttpResponse> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut tcp = tokio::net::TcpStream::connect(addr).await?;
+    let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    tcp.write_all(req.as_bytes()).await?;
+    let mut raw = Vec::new();
+    tokio::time::timeout(FRAME_TIMEOUT, tcp.read_to_end(&mut raw))
+        .await
+        .context("no full HTTP response within the timeout")??;
+    let split = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .context("HTTP response without a header end")?;
+    let head = String::from_utf8_lossy(&raw[..split]).into_owned();
+    let mut lines = head.split("\r\n");
+    let status_line = lines.next().unwrap_or_default();
+    let status = status_line
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .with_context(|| format!("bad status line {status_line:?}"))?;
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(n, v)| (n.trim().to_ascii_lowercase(), v.trim().to_owned()))
+        .collect();
+    if headers
+        .iter()
+        .any(|(n, v)| n == "transfer-encoding" && v.contains("chunked"))
+    {
+        bail!("chunked responses are not supported by this helper");
+    }
+    Ok(HttpResponse {
+        status,
+        headers,
+        body: raw[split + 4..].to_vec(),
+    })
 }
 
 static PROFILE_COUNTER: AtomicU32 = AtomicU32::new(0);
