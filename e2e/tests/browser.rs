@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use fantoccini::Locator;
 use noir_e2e::{Browser, TestServer, init_test_logging, require_frontend_bundle, screenshot_stats};
-use noir_protocol::{ConnectionState, Role};
+use noir_protocol::{ConnectionState, ControlCommand, Role};
 
 /// Browser tests share two cores; run them one at a time so timing assertions mean something.
 static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
@@ -22,6 +22,13 @@ fn row_js(client_id: &str, extra: &str) -> String {
     format!(
         "return document.querySelector('tr.client[data-client-id=\"{client_id}\"]{extra}') !== null"
     )
+}
+
+fn acknowledge_photosensitivity(server: &TestServer) {
+    server
+        .handle()
+        .stimulus()
+        .control("e2e", ControlCommand::AcknowledgePhotosensitivity);
 }
 
 fn as_str(v: &serde_json::Value) -> String {
@@ -56,6 +63,8 @@ async fn pages_connect_sync_render_and_reconnect() {
     let _one = ONE_BROWSER.lock().await;
     init_test_logging();
     let server = TestServer::start().await.unwrap();
+    // Past the photosensitivity warning: the participant rests on the fixation cross.
+    acknowledge_photosensitivity(&server);
     let hub = std::sync::Arc::clone(server.handle().hub());
     let b = Browser::launch().await.unwrap();
 
@@ -284,6 +293,8 @@ async fn pages_reconnect_after_a_server_restart() {
     let _one = ONE_BROWSER.lock().await;
     init_test_logging();
     let server = TestServer::start().await.unwrap();
+    // Past the photosensitivity warning: the participant rests on the fixation cross.
+    acknowledge_photosensitivity(&server);
     let port = server.addr().port();
     let b = Browser::launch().await.unwrap();
     open_connected(
@@ -359,6 +370,8 @@ async fn participant_takes_webgpu_when_offered_and_survives_losing_its_device() 
     let _one = ONE_BROWSER.lock().await;
     init_test_logging();
     let server = TestServer::start().await.unwrap();
+    // Past the photosensitivity warning: the participant rests on the fixation cross.
+    acknowledge_photosensitivity(&server);
     let hub = std::sync::Arc::clone(server.handle().hub());
     let b = Browser::launch_with_webgpu().await.unwrap();
     let pid = open_connected(

@@ -9,13 +9,26 @@ use std::collections::{BTreeMap, BTreeSet};
 const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-protocol", &[]),
     ("noir-decode", &[]),
-    ("noir-frontend", &["noir-protocol"]),
-    ("noir-server", &["noir-protocol", "noir-decode"]),
-    ("noir-e2e", &["noir-protocol", "noir-server"]),
+    ("noir-bddl", &[]),
+    ("noir-stimulus", &["noir-protocol"]),
+    ("noir-frontend", &["noir-protocol", "noir-stimulus"]),
+    (
+        "noir-server",
+        &["noir-protocol", "noir-decode", "noir-stimulus"],
+    ),
+    (
+        "noir-e2e",
+        &[
+            "noir-protocol",
+            "noir-server",
+            "noir-stimulus",
+            "noir-frontend",
+        ],
+    ),
 ];
 
 /// Crates that must stay pure: no async runtime, no web server, no browser bindings.
-const PURE: &[&str] = &["noir-protocol", "noir-decode"];
+const PURE: &[&str] = &["noir-protocol", "noir-decode", "noir-bddl", "noir-stimulus"];
 const IMPURE_DEPS: &[&str] = &["tokio", "axum", "hyper", "web-sys", "wasm-bindgen", "mio"];
 
 #[test]

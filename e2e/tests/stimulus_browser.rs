@@ -1,5 +1,9 @@
 //! The participant page's stimuli in headless Chromium, checked from outside the page.
 //!
+//! The participant page follows the server: the photosensitivity warning until acknowledged,
+//! flicker on the scene's masks (frame time printed at 1920x1080), MI calibration onsets within
+//! one frame of plan, the cursor moving as commanded, and Escape stopping everything.
+//!
 //! The photodiode test pattern runs for 10 s in each mode while an independent probe reads the
 //! canvas's pixels on every animation frame (drawImage of the stimulus canvas, not the page's
 //! own log). Each quadrant's spectral peak must sit at its assigned frequency within 0.05 Hz,
@@ -8,9 +12,18 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
+use std::sync::Arc;
 use std::time::Duration;
 
-use noir_e2e::{Browser, TestServer, init_test_logging, require_frontend_bundle};
+use fantoccini::Locator;
+use noir_e2e::{
+    Browser, TEST_TOKEN, TestServer, WsClient, init_test_logging, require_frontend_bundle,
+};
+use noir_frontend::render::scene::image_rect;
+use noir_protocol::stimulus::{CursorAxis, CursorPosition, FlickerMode, MiCue};
+use noir_protocol::{ClientMessage, ControlCommand, Role};
+use noir_server::stimulus::Stimulus;
+use noir_server::stimulus::log::{RunOutcome, RunRecord};
 use noir_stimulus::spectrum::peak_hz;
 use serde::Deserialize;
 
@@ -236,6 +249,254 @@ async fn photodiode_pattern_flickers_at_its_frequencies_in_both_modes() {
         .await
         .unwrap();
     eprintln!("frame CPU time µs (median, p99, max) at 320x240 with the probe: {cpu}");
+    b.quit().await.unwrap();
+    server.shutdown().await.unwrap();
+}
+
+/// The experimenter's control, sent over a real websocket.
+async fn control(exp: &mut WsClient, command: ControlCommand) {
+    exp.send(ClientMessage::Control { command }).await.unwrap();
+}
+
+/// Wait until the stimulus log holds a finished run of `kind`; its record.
+async fn finished_run(stimulus: &Stimulus, kind: &str, timeout: Duration) -> RunRecord {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        let run = stimulus.with_log(|log| {
+            log.runs
+                .iter()
+                .rev()
+                .find(|r| r.kind.name() == kind && !matches!(r.outcome, RunOutcome::Running))
+                .cloned()
+        });
+        if let Some(run) = run {
+            return run;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no finished {kind} run"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// Centroid (x, y) of the pixels in `a` of the cursor colour that are not in `b`.
+fn cursor_centroid(a: &[u8], b: &[u8], width: usize, color: [u8; 3]) -> Option<(f64, f64)> {
+    let is_cursor = |px: &[u8]| px.iter().zip(color).all(|(&c, k)| c.abs_diff(k) <= 12);
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for (i, (pa, pb)) in a.chunks_exact(3).zip(b.chunks_exact(3)).enumerate() {
+        if is_cursor(pa) && !is_cursor(pb) {
+            sx += (i % width) as f64;
+            sy += (i / width) as f64;
+            n += 1;
+        }
+    }
+    (n > 50).then(|| (sx / n as f64, sy / n as f64))
+}
+
+fn rgb_pixels(png_bytes: &[u8]) -> (Vec<u8>, usize, usize) {
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(png_bytes));
+    decoder.set_transformations(png::Transformations::normalize_to_color8());
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let channels = info.color_type.samples();
+    let rgb = buf[..info.buffer_size()]
+        .chunks_exact(channels)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .collect();
+    (rgb, info.width as usize, info.height as usize)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
+    require_frontend_bundle().unwrap();
+    let _one = ONE_BROWSER.lock().await;
+    init_test_logging();
+    let server = TestServer::start().await.unwrap();
+    let stimulus = Arc::clone(server.handle().stimulus());
+    // Full HD: the frame time below is measured at 1920x1080 with 4 masks.
+    let b = Browser::launch_with(&["--window-size=1920,1080"])
+        .await
+        .unwrap();
+    b.client
+        .goto(&server.handle().participant_url())
+        .await
+        .unwrap();
+    b.wait_for(
+        "participant connected, warning shown, scene loaded",
+        "return document.body.dataset.connection === 'connected' \
+         && document.body.dataset.screen === 'photosensitivity_warning' \
+         && document.body.dataset.sceneId === '1'",
+        Duration::from_secs(30),
+    )
+    .await
+    .unwrap();
+    let (mut exp, _) = WsClient::join(&server.ws_url(), Role::Experimenter, Some(TEST_TOKEN))
+        .await
+        .unwrap();
+
+    // Flicker on the scene's 4 masks, once the experimenter has acknowledged the warning.
+    control(&mut exp, ControlCommand::AcknowledgePhotosensitivity).await;
+    control(
+        &mut exp,
+        ControlCommand::StartFlicker {
+            freqs_hz: NOIR_HZ.to_vec(),
+            mode: FlickerMode::Square,
+            duration_s: 4.0,
+        },
+    )
+    .await;
+    b.wait_for(
+        "flicker on screen",
+        "return document.body.dataset.screen === 'flicker'",
+        Duration::from_secs(10),
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let cpu = b
+        .eval("return document.body.dataset.frameCpuUs")
+        .await
+        .unwrap();
+    eprintln!("frame CPU time µs (median, p99, max) at 1920x1080 with 4 flickering masks: {cpu}");
+    let run = finished_run(&stimulus, "flicker", Duration::from_secs(10)).await;
+    let flicker = run.flicker.expect("an accepted flicker");
+    let presented: Vec<f64> = flicker.planned.iter().map(|p| p.presented_hz).collect();
+    assert!((presented[2] - 60.0 / 7.0).abs() < 0.01, "{presented:?}");
+    tokio::time::sleep(Duration::from_millis(600)).await; // the last frame-log batch
+    let counts = stimulus.with_log(|log| log.counts_for(flicker.seq));
+    eprintln!("flicker frames at the server: {counts:?}");
+    assert!(counts.n_frames > 180, "{counts:?}");
+    let frames_ok = stimulus.with_log(|log| {
+        log.frames
+            .values()
+            .flat_map(|f| f.iter())
+            .filter(|f| f.screen_seq == flicker.seq)
+            .all(|f| f.frame.intensities.len() == 4)
+    });
+    assert!(
+        frames_ok,
+        "every logged flicker frame carries 4 intensities"
+    );
+
+    // MI calibration: every onset within one frame of its plan.
+    control(
+        &mut exp,
+        ControlCommand::RunMiCalibration {
+            classes: vec![MiCue::Left, MiCue::Right],
+            n_blocks: 1,
+            trials_per_class: 1,
+            seed: 5,
+        },
+    )
+    .await;
+    let run = finished_run(&stimulus, "MI calibration", Duration::from_secs(40)).await;
+    assert!(
+        matches!(run.outcome, RunOutcome::Completed { .. }),
+        "{run:?}"
+    );
+    let refresh_us = 1e6 / 60.0;
+    let shown = stimulus.with_log(|log| log.shown.iter().cloned().collect::<Vec<_>>());
+    let mut n_checked = 0;
+    for step in &run.steps {
+        let s = shown
+            .iter()
+            .find(|s| s.seq == step.seq)
+            .unwrap_or_else(|| panic!("step {step:?} never reported shown"));
+        let late_us = s.shown_server_us - step.at_server_us;
+        eprintln!(
+            "{:>6} planned {} shown {late_us:+} µs",
+            step.kind, step.at_server_us
+        );
+        assert!(
+            (late_us.abs() as f64) <= refresh_us,
+            "{} onset {late_us} µs off plan",
+            step.kind
+        );
+        n_checked += 1;
+    }
+    assert_eq!(n_checked, 2 * 3 + 2, "title, 2 × (ready, cue, rest), done");
+
+    // The cursor moves as commanded: its disc moves by half the image's width.
+    control(
+        &mut exp,
+        ControlCommand::ShowCursor {
+            position: CursorPosition {
+                x: 0.25,
+                y: 0.5,
+                z: 0.2,
+            },
+            axis: CursorAxis::X,
+        },
+    )
+    .await;
+    b.wait_for(
+        "cursor on screen",
+        "return document.body.dataset.screen === 'cursor'",
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let shot_a = b.client.screenshot().await.unwrap();
+    control(
+        &mut exp,
+        ControlCommand::MoveCursor {
+            dx: 0.5,
+            dy: 0.3,
+            dz: 0.0,
+        },
+    )
+    .await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let shot_b = b.client.screenshot().await.unwrap();
+    let (a, w, h) = rgb_pixels(&shot_a);
+    let (bb, _, _) = rgb_pixels(&shot_b);
+    let color = stimulus.style().cursor_rgb;
+    let (xa, ya) = cursor_centroid(&a, &bb, w, color).expect("cursor before the move");
+    let (xb, yb) = cursor_centroid(&bb, &a, w, color).expect("cursor after the move");
+    let [_, _, image_w, _] = image_rect(640, 480, w as u32, h as u32);
+    eprintln!(
+        "cursor moved from ({xa:.1}, {ya:.1}) to ({xb:.1}, {yb:.1}) px; image {image_w} px wide"
+    );
+    assert!(
+        ((xb - xa) - 0.5 * f64::from(image_w)).abs() < 3.0,
+        "moved {} px along x",
+        xb - xa
+    );
+    assert!(
+        (yb - ya).abs() < 3.0,
+        "the x axis only: y moved {} px",
+        yb - ya
+    );
+
+    // Escape on the page stops a running sequence at once, there and on the server.
+    control(&mut exp, ControlCommand::RunEmgCalibration).await;
+    b.wait_for(
+        "EMG calibration running",
+        "return document.body.dataset.screen === 'text'",
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
+    b.client
+        .find(Locator::Css("body"))
+        .await
+        .unwrap()
+        .send_keys(&fantoccini::key::Key::Escape)
+        .await
+        .unwrap();
+    b.wait_for(
+        "stopped on the page",
+        "return document.body.dataset.screen === 'stopped'",
+        Duration::from_secs(2),
+    )
+    .await
+    .unwrap();
+    let run = finished_run(&stimulus, "EMG calibration", Duration::from_secs(5)).await;
+    assert!(matches!(run.outcome, RunOutcome::Stopped { .. }), "{run:?}");
+
     b.quit().await.unwrap();
     server.shutdown().await.unwrap();
 }

@@ -214,7 +214,7 @@ async fn warning_on_join_and_no_flicker_before_the_ack() {
 
     s.control(ControlCommand::AcknowledgePhotosensitivity).await;
     let (_, _, screen, at, _) = s.next_screen(Duration::from_secs(2)).await;
-    assert_eq!((screen, at), (Screen::Blank, None));
+    assert_eq!((screen, at), (Screen::Fixation, None));
     assert!(s.server.handle().stimulus().photosensitivity_acknowledged());
     s.shutdown().await;
 }
@@ -231,8 +231,8 @@ async fn bad_flicker_requests_are_refused_with_the_reason() {
     expect_log(&mut exp, LogLevel::Warn, "no participant page is connected").await;
 
     let mut s = Session::start(server, false).await;
-    // Acknowledged before this page joined: it starts blank, not with the warning.
-    assert_eq!(s.first_screen, Screen::Blank);
+    // Acknowledged before this page joined: it starts at rest, not with the warning.
+    assert_eq!(s.first_screen, Screen::Fixation);
     s.control(flicker(
         &[6.0, 7.5, 8.57, 10.0, 12.0],
         FlickerMode::Sine,

@@ -267,7 +267,7 @@ impl Stimulus {
                 axis: cursor.axis,
             })
         } else {
-            Some(Screen::Blank)
+            Some(Screen::Fixation)
         };
         if let Some(screen) = screen {
             let seq = inner.take_seq();
@@ -376,7 +376,8 @@ impl Stimulus {
         }
         inner.acknowledged = true;
         let n = if inner.running.is_none() {
-            self.broadcast_screen(&mut inner, Screen::Blank, None, None, None)
+            // The resting screen: the fixation cross.
+            self.broadcast_screen(&mut inner, Screen::Fixation, None, None, None)
                 .1
         } else {
             0
