@@ -4,6 +4,7 @@
 use std::time::Duration;
 
 use leptos::prelude::*;
+use noir_protocol::stimulus::{FlickerMode, MiCue};
 use noir_protocol::{
     ClientMessage, ClientSummary, ControlCommand, LogLevel, Role, ServerEvent, ServerMessage,
 };
@@ -130,6 +131,24 @@ pub fn ExperimenterPage() -> impl IntoView {
         }
     };
     let send_on_enter = send_status.clone();
+    // The stimulus controls: each button sends one control command.
+    let command = {
+        let client = client.clone();
+        move |command: ControlCommand| {
+            let client = client.clone();
+            move |_| {
+                browser::log(&format!("control: {command:?}"));
+                client.send(ClientMessage::Control {
+                    command: command.clone(),
+                });
+            }
+        }
+    };
+    let flicker = |mode| ControlCommand::StartFlicker {
+        freqs_hz: vec![6.0, 7.5, 8.57, 10.0],
+        mode,
+        duration_s: 10.0,
+    };
 
     view! {
         <header class="bar">
@@ -162,6 +181,22 @@ pub fn ExperimenterPage() -> impl IntoView {
                     }
                 />
                 <button id="send-status" on:click=move |_| send_status()>"Send status"</button>
+            </section>
+            <section class="control stimuli">
+                <label>"Stimuli"</label>
+                <button id="ack-photosensitivity" on:click=command(ControlCommand::AcknowledgePhotosensitivity)>
+                    "Participant informed: allow flicker"
+                </button>
+                <button id="flicker-square" on:click=command(flicker(FlickerMode::Square))>"Flicker 10 s (square)"</button>
+                <button id="flicker-sine" on:click=command(flicker(FlickerMode::Sine))>"Flicker 10 s (sine)"</button>
+                <button id="mi-calibration" on:click=command(ControlCommand::RunMiCalibration {
+                    classes: MiCue::ALL.to_vec(),
+                    n_blocks: 4,
+                    trials_per_class: 5,
+                    seed: js_sys::Math::random().to_bits(),
+                })>"MI calibration (4 × 5 per class)"</button>
+                <button id="emg-calibration" on:click=command(ControlCommand::RunEmgCalibration)>"EMG calibration"</button>
+                <button id="stop" class="stop" on:click=command(ControlCommand::Stop)>"Stop"</button>
             </section>
             <section class="clients">
                 <table id="clients">
