@@ -14,7 +14,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-frontend", &["noir-protocol", "noir-stimulus"]),
     (
         "noir-server",
-        &["noir-protocol", "noir-decode", "noir-stimulus"],
+        &["noir-protocol", "noir-decode", "noir-stimulus", "noir-bddl"],
     ),
     (
         "noir-e2e",

@@ -10,6 +10,7 @@ pub mod eval;
 pub mod hub;
 pub mod recording;
 pub mod stimulus;
+pub mod tasks;
 pub mod ws;
 
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};

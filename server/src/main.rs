@@ -67,10 +67,28 @@ enum Command {
         #[command(subcommand)]
         which: ExportCommand,
     },
+    /// BEHAVIOR task definitions.
+    Bddl {
+        #[command(subcommand)]
+        which: BddlCommand,
+    },
     /// Convert a public dataset's own files into the .npz trial layout `noir eval` reads.
     Convert {
         #[command(subcommand)]
         which: ConvertCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BddlCommand {
+    /// Parse BDDL problem files, or every *.bddl under folders, and report what parsed, each
+    /// failure with file, line and column, and the object / init-atom / goal-atom totals.
+    /// Exits with status 1 when any file failed.
+    Check {
+        #[arg(value_name = "PATH", required = true)]
+        paths: Vec<PathBuf>,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -331,6 +349,34 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 e.events_outside,
                 e.line_hz
             );
+            Ok(())
+        }
+        Command::Bddl {
+            which: BddlCommand::Check { paths, json },
+        } => {
+            let report = noir_server::tasks::bddl_check::check_paths(&paths)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!(
+                    "files {}  parsed {}  failed {}  objects {}  init_atoms {}  goal_atoms {}",
+                    report.files,
+                    report.parsed,
+                    report.failed.len(),
+                    report.objects,
+                    report.init_atoms,
+                    report.goal_atoms
+                );
+                for f in &report.failed {
+                    println!("{}:{}:{}: {}", f.file, f.line, f.column, f.message);
+                }
+                for d in &report.domains_skipped {
+                    println!("{d}: a domain definition, not a problem: skipped");
+                }
+            }
+            if !report.failed.is_empty() {
+                std::process::exit(1);
+            }
             Ok(())
         }
         Command::Convert { which } => {
