@@ -10,6 +10,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-protocol", &[]),
     ("noir-decode", &[]),
     ("noir-bddl", &[]),
+    ("noir-robot", &[]),
     ("noir-stimulus", &["noir-protocol"]),
     ("noir-frontend", &["noir-protocol", "noir-stimulus"]),
     (
@@ -28,7 +29,13 @@ const ALLOWED: &[(&str, &[&str])] = &[
 ];
 
 /// Crates that must stay pure: no async runtime, no web server, no browser bindings.
-const PURE: &[&str] = &["noir-protocol", "noir-decode", "noir-bddl", "noir-stimulus"];
+const PURE: &[&str] = &[
+    "noir-protocol",
+    "noir-decode",
+    "noir-bddl",
+    "noir-stimulus",
+    "noir-robot",
+];
 const IMPURE_DEPS: &[&str] = &["tokio", "axum", "hyper", "web-sys", "wasm-bindgen", "mio"];
 
 #[test]

@@ -1,0 +1,9 @@
+//! The simulator: the rapier world, the skill executor, geometric state changes.
+
+pub mod franka;
+pub mod panda;
+pub(crate) mod world;
+
+pub use franka::{FrankaConfig, FrankaSim};
+pub use panda::ArmDescription;
+pub use world::PhysicsConfig;

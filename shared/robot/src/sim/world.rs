@@ -1,0 +1,405 @@
+//! The rapier world: table, Panda multibody, objects; joint motors and the fixed step.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use rapier3d::prelude::*;
+
+use crate::error::LoadError;
+use crate::kinematics::iso_from_pose;
+use crate::pose::Pose;
+use crate::scene::{ObjectSpec, SceneSpec, Shape};
+use crate::sim::panda::{ActuatedJoint, ArmDescription, LoadedArm, load_arm};
+
+/// Physical and control settings of the simulator.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhysicsConfig {
+    /// Fixed time step, s.
+    pub dt_s: f64,
+    /// Gravity along -z, m/s².
+    pub gravity_m_s2: f64,
+    /// Velocity-solver iterations per step.
+    pub solver_iterations: usize,
+    /// Arm joint motor stiffness (acceleration per error, 1/s²).
+    pub arm_stiffness: f64,
+    /// Arm joint motor damping (1/s).
+    pub arm_damping: f64,
+    /// Largest torque of one arm joint motor, N·m.
+    pub arm_max_torque_nm: f64,
+    /// Largest force of one finger motor, N (what squeezes a grasped object).
+    pub finger_max_force_n: f64,
+    /// Friction of the robot's links and fingers.
+    pub robot_friction: f64,
+    /// Pose of the arm's base in the world.
+    pub base: Pose,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self {
+            dt_s: 1.0 / 240.0,
+            gravity_m_s2: 9.81,
+            solver_iterations: 4,
+            arm_stiffness: 2000.0,
+            arm_damping: 90.0,
+            arm_max_torque_nm: 300.0,
+            finger_max_force_n: 40.0,
+            robot_friction: 1.0,
+            base: Pose::IDENTITY,
+        }
+    }
+}
+
+/// One object in the world.
+#[derive(Debug, Clone)]
+pub(crate) struct WorldObject {
+    pub spec: ObjectSpec,
+    /// None for surface patches (stains, drawable areas): they have no collider.
+    pub body: Option<RigidBodyHandle>,
+    pub collider: Option<ColliderHandle>,
+}
+
+/// Rapier state plus the robot's handles.
+pub(crate) struct World {
+    pub physics: PhysicsWorld,
+    pub arm: LoadedArm,
+    pub objects: Vec<WorldObject>,
+    pub base: Isometry3<f64>,
+    pub cfg: PhysicsConfig,
+}
+
+impl std::fmt::Debug for World {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("World")
+            .field("n_bodies", &self.physics.bodies.len())
+            .field("n_objects", &self.objects.len())
+            .finish()
+    }
+}
+
+pub(crate) fn rapier_pose(p: &Isometry3<f64>) -> rapier3d::math::Pose {
+    let q = p.rotation.into_inner();
+    rapier3d::math::Pose::from_parts(
+        Vector::new(
+            p.translation.x as f32,
+            p.translation.y as f32,
+            p.translation.z as f32,
+        ),
+        Rotation::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32),
+    )
+}
+
+pub(crate) fn iso_from_rapier(p: &rapier3d::math::Pose) -> Isometry3<f64> {
+    let t = p.translation;
+    let r = p.rotation;
+    Isometry3::from_parts(
+        Translation3::new(t.x as f64, t.y as f64, t.z as f64),
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            r.w as f64, r.x as f64, r.y as f64, r.z as f64,
+        )),
+    )
+}
+
+fn collider_for(shape: &Shape) -> ColliderBuilder {
+    match *shape {
+        Shape::Box { size_m } => ColliderBuilder::cuboid(
+            (size_m[0] / 2.0) as f32,
+            (size_m[1] / 2.0) as f32,
+            (size_m[2] / 2.0) as f32,
+        ),
+        // rapier's cylinders stand along y; the scene's along z.
+        Shape::Cylinder { radius_m, height_m } => {
+            ColliderBuilder::cylinder((height_m / 2.0) as f32, radius_m as f32)
+                .rotation(Vector::X * std::f32::consts::FRAC_PI_2)
+        }
+        Shape::Sphere { radius_m } => ColliderBuilder::ball(radius_m as f32),
+    }
+}
+
+impl World {
+    pub fn new(
+        desc: &ArmDescription<'_>,
+        scene: &SceneSpec,
+        cfg: PhysicsConfig,
+    ) -> Result<Self, LoadError> {
+        let mut physics = PhysicsWorld::new();
+        physics.gravity = Vector::new(0.0, 0.0, -(cfg.gravity_m_s2 as f32));
+        physics.integration_parameters.dt = cfg.dt_s as f32;
+        physics.integration_parameters.num_solver_iterations = cfg.solver_iterations.max(1);
+
+        // The table: a fixed slab whose top is z = 0.
+        let t = scene.table;
+        let half = [
+            (t.max_m[0] - t.min_m[0]) / 2.0,
+            (t.max_m[1] - t.min_m[1]) / 2.0,
+        ];
+        let centre = [
+            (t.max_m[0] + t.min_m[0]) / 2.0,
+            (t.max_m[1] + t.min_m[1]) / 2.0,
+        ];
+        let table = physics
+            .bodies
+            .insert(RigidBodyBuilder::fixed().translation(Vector::new(
+                centre[0] as f32,
+                centre[1] as f32,
+                -0.05,
+            )));
+        let table_col =
+            ColliderBuilder::cuboid(half[0].max(0.01) as f32, half[1].max(0.01) as f32, 0.05)
+                .friction(t.friction as f32)
+                .build();
+        physics
+            .colliders
+            .insert_with_parent(table_col, table, &mut physics.bodies);
+
+        let base = iso_from_pose(&cfg.base);
+        let arm = load_arm(
+            desc,
+            rapier_pose(&base),
+            cfg.robot_friction as f32,
+            &mut physics,
+        )?;
+
+        let mut objects = Vec::with_capacity(scene.objects.len());
+        for spec in &scene.objects {
+            let pose = rapier_pose(&iso_from_pose(&spec.pose));
+            if spec.role.is_patch() {
+                objects.push(WorldObject {
+                    spec: spec.clone(),
+                    body: None,
+                    collider: None,
+                });
+                continue;
+            }
+            let rb = if spec.fixed {
+                RigidBodyBuilder::fixed()
+            } else {
+                RigidBodyBuilder::dynamic()
+            }
+            .pose(pose);
+            let body = physics.bodies.insert(rb);
+            let col = collider_for(&spec.shape)
+                .mass(spec.mass_kg.max(1e-3) as f32)
+                .friction(spec.friction as f32)
+                .build();
+            let collider = physics
+                .colliders
+                .insert_with_parent(col, body, &mut physics.bodies);
+            objects.push(WorldObject {
+                spec: spec.clone(),
+                body: Some(body),
+                collider: Some(collider),
+            });
+        }
+        let mut world = Self {
+            physics,
+            arm,
+            objects,
+            base,
+            cfg,
+        };
+        world.apply_motor_gains();
+        Ok(world)
+    }
+
+    fn joint_coord(&self, j: &ActuatedJoint) -> f64 {
+        self.physics
+            .multibody_joints
+            .get(j.handle)
+            .and_then(|(mb, id)| mb.link(id))
+            .map(|l| l.joint.coords()[j.coord] as f64)
+            .unwrap_or(0.0)
+    }
+
+    /// Measured arm joint positions, rad.
+    pub fn arm_q(&self) -> Vec<f64> {
+        self.arm.arm.iter().map(|j| self.joint_coord(j)).collect()
+    }
+
+    /// Measured finger positions, m (each 0 = closed).
+    pub fn finger_q(&self) -> Vec<f64> {
+        self.arm
+            .fingers
+            .iter()
+            .map(|j| self.joint_coord(j))
+            .collect()
+    }
+
+    /// Measured joint speeds of the arm, rad/s.
+    pub fn arm_qdot(&self) -> Vec<f64> {
+        self.arm
+            .arm
+            .iter()
+            .map(|j| {
+                self.physics
+                    .multibody_joints
+                    .get(j.handle)
+                    .and_then(|(mb, id)| mb.link(id).map(|l| mb.joint_velocity(l)))
+                    .and_then(|v| v.get(0).copied())
+                    .map(f64::from)
+                    .unwrap_or(0.0)
+            })
+            .collect()
+    }
+
+    /// The tool frame in the world from measured joints.
+    pub fn tcp(&self) -> Isometry3<f64> {
+        self.base * self.arm.chain.forward(&self.arm_q())
+    }
+
+    /// Puts the joints at `arm_q` / `finger_q` instantly, at rest (used at construction).
+    pub fn set_configuration(&mut self, arm_q: &[f64], finger_q: &[f64]) {
+        let joints: Vec<(ActuatedJoint, f64)> = self
+            .arm
+            .arm
+            .iter()
+            .cloned()
+            .zip(arm_q.iter().copied())
+            .chain(
+                self.arm
+                    .fingers
+                    .iter()
+                    .cloned()
+                    .zip(finger_q.iter().copied()),
+            )
+            .collect();
+        let Some(first) = joints.first().map(|(j, _)| j.handle) else {
+            return;
+        };
+        let mut disp = Vec::new();
+        if let Some((mb, _)) = self.physics.multibody_joints.get(first) {
+            disp = vec![0.0_f32; mb.ndofs()];
+        }
+        for (j, q) in &joints {
+            let current = self.joint_coord(j);
+            if let Some((mb, id)) = self.physics.multibody_joints.get(j.handle)
+                && let Some(link) = mb.link(id)
+                && let Some(d) = disp.get_mut(link.assembly_id())
+            {
+                *d = (q - current) as f32;
+            }
+        }
+        if let Some((mb, _)) = self.physics.multibody_joints.get_mut(first) {
+            mb.apply_displacements(&disp);
+            mb.generalized_velocity_mut().fill(0.0);
+            mb.forward_kinematics(&self.physics.bodies, false);
+            mb.update_rigid_bodies(&mut self.physics.bodies, true);
+        }
+        self.set_arm_targets(arm_q, None);
+        self.set_finger_target(finger_q.first().copied().unwrap_or(0.0));
+    }
+
+    fn apply_motor_gains(&mut self) {
+        let q = self.arm_q();
+        self.set_arm_targets(&q, None);
+        let f = self.finger_q();
+        self.set_finger_target(f.first().copied().unwrap_or(0.0));
+    }
+
+    /// Sets the arm's position motors (and a feed-forward speed when given).
+    pub fn set_arm_targets(&mut self, q: &[f64], qdot: Option<&[f64]>) {
+        let c = &self.cfg;
+        let (k, d, tmax) = (
+            c.arm_stiffness as f32,
+            c.arm_damping as f32,
+            c.arm_max_torque_nm as f32,
+        );
+        for (i, j) in self.arm.arm.iter().enumerate() {
+            let Some(target) = q.get(i).copied().filter(|v| v.is_finite()) else {
+                continue;
+            };
+            let target = target.clamp(j.lower, j.upper) as f32;
+            let vel = qdot.and_then(|v| v.get(i)).copied().unwrap_or(0.0) as f32;
+            if let Some((mb, id)) = self.physics.multibody_joints.get_mut(j.handle)
+                && let Some(link) = mb.link_mut(id)
+            {
+                link.joint.data.set_motor(j.axis, target, vel, k, d);
+                link.joint.data.set_motor_max_force(j.axis, tmax);
+            }
+        }
+    }
+
+    /// Sets both finger motors to `opening_m` each (0 closed, 0.04 open), force-limited.
+    pub fn set_finger_target(&mut self, opening_m: f64) {
+        let fmax = self.cfg.finger_max_force_n as f32;
+        for j in &self.arm.fingers {
+            let target = opening_m.clamp(j.lower, j.upper) as f32;
+            if let Some((mb, id)) = self.physics.multibody_joints.get_mut(j.handle)
+                && let Some(link) = mb.link_mut(id)
+            {
+                link.joint.data.set_motor(j.axis, target, 0.0, 400.0, 40.0);
+                link.joint.data.set_motor_max_force(j.axis, fmax);
+            }
+        }
+    }
+
+    /// One fixed physics step.
+    pub fn step(&mut self) {
+        self.physics.step();
+    }
+
+    /// The object's pose (patches keep their scene pose).
+    pub fn object_pose(&self, i: usize) -> Option<Isometry3<f64>> {
+        let o = self.objects.get(i)?;
+        match o.body {
+            Some(b) => self
+                .physics
+                .bodies
+                .get(b)
+                .map(|rb| iso_from_rapier(rb.position())),
+            None => Some(iso_from_pose(&o.spec.pose)),
+        }
+    }
+
+    /// The object's linear and angular speeds (m/s, rad/s).
+    pub fn object_speed(&self, i: usize) -> (f64, f64) {
+        self.objects
+            .get(i)
+            .and_then(|o| o.body)
+            .and_then(|b| self.physics.bodies.get(b))
+            .map(|rb| (rb.linvel().length() as f64, rb.angvel().length() as f64))
+            .unwrap_or((0.0, 0.0))
+    }
+
+    /// Index of the object held between both fingers (touching each), if any. When several
+    /// are, the first in scene order.
+    pub fn held_object(&self) -> Option<usize> {
+        let np = &self.physics.narrow_phase;
+        self.objects.iter().position(|o| {
+            let Some(c) = o.collider else { return false };
+            !o.spec.fixed
+                && self.arm.finger_colliders.iter().all(|fingers| {
+                    fingers.iter().any(|f| {
+                        np.contact_pair(*f, c)
+                            .is_some_and(|p| p.has_any_active_contact())
+                    })
+                })
+        })
+    }
+
+    /// A digest of every body's pose and velocity, bit for bit (for determinism checks).
+    pub fn state_digest(&self) -> Vec<u32> {
+        let mut out = Vec::new();
+        for (_, rb) in self.physics.bodies.iter() {
+            let p = rb.position();
+            let v = rb.linvel();
+            let w = rb.angvel();
+            for x in [
+                p.translation.x,
+                p.translation.y,
+                p.translation.z,
+                p.rotation.x,
+                p.rotation.y,
+                p.rotation.z,
+                p.rotation.w,
+                v.x,
+                v.y,
+                v.z,
+                w.x,
+                w.y,
+                w.z,
+            ] {
+                out.push(x.to_bits());
+            }
+        }
+        out
+    }
+}
