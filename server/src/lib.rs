@@ -8,6 +8,7 @@ pub mod acquisition;
 pub mod config;
 pub mod eval;
 pub mod hub;
+pub mod perception;
 pub mod recording;
 pub mod stimulus;
 pub mod tasks;
