@@ -72,6 +72,9 @@ enum Command {
         #[command(subcommand)]
         which: BddlCommand,
     },
+    /// Detect objects in a PNG image (SSD-MobileNetV2 by default) and print each detection's
+    /// label, score and box in pixels, best first.
+    Detect(DetectArgs),
     /// Convert a public dataset's own files into the .npz trial layout `noir eval` reads.
     Convert {
         #[command(subcommand)]
@@ -379,6 +382,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::Detect(args) => detect(&args),
         Command::Convert { which } => {
             let (sets, out) = match which {
                 ConvertCommand::Kolodziej { dir, out } => (convert::kolodziej(&dir)?, out),
@@ -496,6 +500,83 @@ fn eval_mi(args: &MiArgs) -> anyhow::Result<()> {
         if !args.output.json {
             println!("\nreport: {}", files.index_md.display());
         }
+    }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+struct DetectArgs {
+    /// The image (PNG, any colour type).
+    #[arg(value_name = "IMAGE.png")]
+    image: PathBuf,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Drop detections scoring below S, in [0, 1] [default: perception.score_min, 0.3].
+    #[arg(long, value_name = "S")]
+    min_score: Option<f32>,
+    /// The ONNX model [default: perception.model, else ssd_oidv4.onnx in ../shared/models].
+    #[arg(long, value_name = "FILE.onnx")]
+    model: Option<PathBuf>,
+    /// A TOML file whose [perception] table configures the detector (other tables ignored).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+}
+
+#[allow(clippy::print_stdout)]
+fn detect(args: &DetectArgs) -> anyhow::Result<()> {
+    use noir_server::perception::{self, PerceptionConfig, RgbImage};
+    let mut config = match &args.config {
+        Some(path) => PerceptionConfig::from_file(path)?,
+        None => PerceptionConfig::default(),
+    };
+    if let Some(s) = args.min_score {
+        config.score_min = s;
+    }
+    if let Some(model) = &args.model {
+        config.model = Some(model.clone());
+    }
+    let image = RgbImage::read_png(&args.image)?;
+    let mut detector = perception::open_detector(&config)?;
+    let t0 = std::time::Instant::now();
+    let found = detector.detect(&image)?;
+    let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if args.json {
+        let report = serde_json::json!({
+            "image": args.image,
+            "width_px": image.width_px(),
+            "height_px": image.height_px(),
+            "detector": detector.name(),
+            "mask_kind": detector.mask_kind(),
+            "score_min": config.score_min,
+            "detect_ms": detect_ms,
+            "detections": found,
+        });
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {}×{} px, {}, {} detection{} at score >= {} in {detect_ms:.1} ms",
+        args.image.display(),
+        image.width_px(),
+        image.height_px(),
+        detector.name(),
+        found.len(),
+        if found.len() == 1 { "" } else { "s" },
+        config.score_min
+    );
+    if !found.is_empty() {
+        println!(
+            "{:<20} {:>6} {:>9} {:>9} {:>9} {:>9}",
+            "label", "score", "x_min_px", "y_min_px", "x_max_px", "y_max_px"
+        );
+    }
+    for d in &found {
+        let b = &d.bbox_px;
+        println!(
+            "{:<20} {:>6.3} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+            d.label, d.score, b.x_min_px, b.y_min_px, b.x_max_px, b.y_max_px
+        );
     }
     Ok(())
 }

@@ -283,3 +283,59 @@ fn runtime_build_is_reported() {
     eprintln!("{info}");
     assert!(info.contains("git-branch"), "{info}");
 }
+
+#[test]
+fn noir_detect_prints_the_cup_as_json_and_as_a_table() {
+    if detector().is_none() {
+        return;
+    }
+    let coffee = images_dir().join("coffee.png");
+    let run = |extra: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_noir"))
+            .arg("detect")
+            .arg(&coffee)
+            .args(extra)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8(out.stdout).unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        (out.status.success(), stdout, stderr)
+    };
+    let (ok, stdout, stderr) = run(&["--json", "--min-score", "0.2"]);
+    assert!(ok, "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    eprintln!("{report}");
+    assert_eq!(report["width_px"], 600);
+    let detections = report["detections"].as_array().unwrap();
+    assert!(
+        detections.iter().any(|d| d["label"] == "Coffee cup"),
+        "{report}"
+    );
+    assert!(
+        detections
+            .iter()
+            .all(|d| d["score"].as_f64().unwrap() >= 0.2)
+    );
+    assert!(detections[0]["bbox_px"]["x_max_px"].as_f64().unwrap() > 0.0);
+    let (ok, table, stderr) = run(&[]);
+    assert!(ok, "{stderr}");
+    eprintln!("{table}");
+    assert!(
+        table.contains("Coffee cup") && table.contains("x_min_px"),
+        "{table}"
+    );
+    // A bad threshold and a non-PNG fail with the reason, not a panic.
+    let (ok, _, stderr) = run(&["--min-score", "2"]);
+    assert!(!ok && stderr.contains("score_min"), "{stderr}");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_noir"))
+        .args(["detect", "Cargo.toml"])
+        .current_dir(workspace_root())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("Cargo.toml") && stderr.contains("PNG"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
