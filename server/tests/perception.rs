@@ -339,3 +339,47 @@ fn noir_detect_prints_the_cup_as_json_and_as_a_table() {
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+#[test]
+fn odd_images_give_no_panic_and_masks_of_their_size() {
+    let Some(mut det) = detector() else { return };
+    for (w, h) in [(1u32, 1u32), (2000, 3), (3, 900)] {
+        let img = RgbImage::new(w, h, vec![128; (w * h * 3) as usize]).unwrap();
+        let found = det.detect(&img).unwrap();
+        eprintln!("{w}×{h} grey: {} detections", found.len());
+        assert!(
+            found
+                .iter()
+                .all(|d| d.mask.inside.len() == (w * h) as usize)
+        );
+    }
+}
+
+#[test]
+fn a_label_map_that_does_not_fit_the_model_is_named() {
+    let Some(_loaded) = detector() else { return };
+    let labels = std::env::temp_dir().join(format!("noir-labels-{}.txt", std::process::id()));
+    std::fs::write(&labels, "???\nCat\nDog\n").unwrap();
+    let config = PerceptionConfig {
+        labels: Some(labels.clone()),
+        ..PerceptionConfig::default()
+    };
+    let err = SsdDetector::open(&config).unwrap_err();
+    std::fs::remove_file(&labels).unwrap();
+    let text = err.to_string();
+    assert!(
+        matches!(
+            err,
+            PerceptionError::LabelsCount {
+                got: 3,
+                expected: 24,
+                ..
+            }
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains("noir-labels-") && text.contains("ssd_oidv4.onnx"),
+        "{text}"
+    );
+}

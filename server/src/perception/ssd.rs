@@ -311,21 +311,24 @@ fn check_model(
             &format!("float32 [1, 3, {side}, {side}] (NCHW RGB)"),
         ));
     }
-    let shaped = |d: &Option<Vec<i64>>, last: usize| {
-        d.as_ref().is_some_and(|d| {
-            d.len() == 3 && fits(1, d[0]) && fits(n_anchors as i64, d[1]) && d[2] == last as i64
-        })
+    let output = |name: &str| session.outputs.iter().find(|o| o.name == name);
+    let rank3 = |o: &ort::session::Output| {
+        dims(&o.output_type)
+            .filter(|d| d.len() == 3 && fits(1, d[0]) && fits(n_anchors as i64, d[1]))
     };
-    let find = |name: &str, last: usize| -> Option<String> {
-        let by_name = session.outputs.iter().find(|o| o.name == name);
-        let by_shape = || {
-            session
-                .outputs
-                .iter()
-                .find(|o| shaped(&dims(&o.output_type), last))
-        };
-        by_name.or_else(by_shape).map(|o| o.name.clone())
-    };
+    // By name first; a re-export under other names is recognised by shape.
+    let boxes = output(BOX_OUTPUT).or_else(|| {
+        session
+            .outputs
+            .iter()
+            .find(|o| rank3(o).is_some_and(|d| d[2] == 4))
+    });
+    let classes = output(CLASS_OUTPUT).or_else(|| {
+        session
+            .outputs
+            .iter()
+            .find(|o| boxes.is_none_or(|b| b.name != o.name))
+    });
     let outputs_text = || {
         session
             .outputs
@@ -334,27 +337,15 @@ fn check_model(
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let box_output = find(BOX_OUTPUT, 4).ok_or_else(|| {
-        shape_error(
+    let Some(boxes) = boxes.filter(|o| rank3(o).is_some_and(|d| fits(4, d[2]))) else {
+        return Err(shape_error(
             path,
             "the box output",
             &outputs_text(),
             &format!("`{BOX_OUTPUT}` [1, {n_anchors}, 4]"),
-        )
-    })?;
-    // The class output's width is the model's class count; it must match the label map.
-    let class = session
-        .outputs
-        .iter()
-        .find(|o| o.name == CLASS_OUTPUT)
-        .or_else(|| session.outputs.iter().find(|o| o.name != box_output));
-    let class_dims = class.and_then(|o| dims(&o.output_type));
-    let n_classes = class_dims.as_ref().filter(|d| d.len() == 3).map(|d| d[2]);
-    let Some(class) = class.filter(|_| {
-        class_dims.as_ref().is_some_and(|d| {
-            d.len() == 3 && fits(1, d[0]) && fits(n_anchors as i64, d[1]) && d[2] > 0
-        })
-    }) else {
+        ));
+    };
+    let Some((classes, n_classes)) = classes.and_then(|o| rank3(o).map(|d| (o, d[2]))) else {
         return Err(shape_error(
             path,
             "the class output",
@@ -362,28 +353,17 @@ fn check_model(
             &format!("`{CLASS_OUTPUT}` [1, {n_anchors}, n_classes]"),
         ));
     };
-    if let Some(n) = n_classes.filter(|&n| n != n_labels as i64) {
+    // The class output's width is the model's class count; it must match the label map (a
+    // dynamic width is checked on the first run instead).
+    if n_classes >= 0 && n_classes != n_labels as i64 {
         return Err(PerceptionError::LabelsCount {
             path: labels_path.to_path_buf(),
             model: path.to_path_buf(),
             got: n_labels,
-            expected: usize::try_from(n).unwrap_or(0),
+            expected: usize::try_from(n_classes).unwrap_or(0),
         });
     }
-    let box_dims = session
-        .outputs
-        .iter()
-        .find(|o| o.name == box_output)
-        .and_then(|o| dims(&o.output_type));
-    if !shaped(&box_dims, 4) {
-        return Err(shape_error(
-            path,
-            &format!("output `{box_output}`"),
-            &show(&box_dims),
-            &format!("[1, {n_anchors}, 4]"),
-        ));
-    }
-    Ok((input.name.clone(), box_output, class.name.clone()))
+    Ok((input.name.clone(), boxes.name.clone(), classes.name.clone()))
 }
 
 #[cfg(test)]
