@@ -5,6 +5,7 @@
 //! [`start`] with port 0, or [`app`] for a `Router` without a socket.
 
 pub mod acquisition;
+pub mod camera;
 pub mod config;
 pub mod eval;
 pub mod hub;
