@@ -86,16 +86,20 @@ pub struct IkOptions {
     pub damping: f64,
     /// Largest joint step per iteration, rad (or m).
     pub max_step: f64,
+    /// Extra starts spread over the joint ranges (a Halton sequence, so deterministic) tried
+    /// when every given seed ends in a local minimum.
+    pub restarts: usize,
 }
 
 impl Default for IkOptions {
     fn default() -> Self {
         Self {
-            max_iters: 150,
+            max_iters: 200,
             tol_position_m: 1e-4,
             tol_orientation_rad: 1e-3,
             damping: 0.05,
             max_step: 0.2,
+            restarts: 24,
         }
     }
 }
@@ -271,7 +275,12 @@ impl SerialChain {
     ) -> IkSolution {
         let n = self.joints.len();
         let mut best: Option<IkSolution> = None;
-        for seed in seeds {
+        let restarts: Vec<Vec<f64>> = (1..=opts.restarts).map(|k| self.halton_seed(k)).collect();
+        for seed in seeds
+            .iter()
+            .copied()
+            .chain(restarts.iter().map(Vec::as_slice))
+        {
             let mut q: Vec<f64> = (0..n)
                 .map(|i| seed.get(i).copied().unwrap_or(0.0))
                 .collect();
@@ -294,6 +303,31 @@ impl SerialChain {
             orientation_error_rad: f64::INFINITY,
             converged: false,
         })
+    }
+
+    /// The `k`-th point of a Halton sequence over the joint ranges (70% of each, centred).
+    fn halton_seed(&self, k: usize) -> Vec<f64> {
+        const PRIMES: [usize; 10] = [2, 3, 5, 7, 11, 13, 17, 19, 23, 29];
+        self.joints
+            .iter()
+            .enumerate()
+            .map(|(i, j)| {
+                let base = PRIMES[i % PRIMES.len()];
+                let (mut f, mut r, mut n) = (1.0, 0.0, k);
+                while n > 0 {
+                    f /= base as f64;
+                    r += f * (n % base) as f64;
+                    n /= base;
+                }
+                let (lo, hi) = if j.lower.is_finite() && j.upper.is_finite() {
+                    (j.lower, j.upper)
+                } else {
+                    (-std::f64::consts::PI, std::f64::consts::PI)
+                };
+                let mid = (lo + hi) / 2.0;
+                mid + (r - 0.5) * 0.7 * (hi - lo)
+            })
+            .collect()
     }
 
     fn errors(target: &Isometry3<f64>, tip: &Isometry3<f64>) -> Vector6<f64> {

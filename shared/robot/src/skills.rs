@@ -225,7 +225,7 @@ pub enum SkillCommand {
     },
     /// Tilt the held container with its spout over a point.
     Pouring {
-        /// The point to pour at (e.g. the top of a cup), m; the spout goes 4 cm above it.
+        /// The point to pour at (e.g. the top of a cup), m; the spout goes 7 cm above it.
         position_m: [f64; 3],
         /// Tilt direction.
         orientation: PourOrientation,

@@ -29,6 +29,9 @@ pub const CATCH_HEIGHT_M: f64 = 0.2;
 pub const GRATE_FULL_PATH_M: f64 = 0.4;
 /// Radius of the closed fingertips' wiping footprint, m.
 pub const FINGERTIP_RADIUS_M: f64 = 0.015;
+/// How far the Panda's fingertips reach past the tool centre point, m (finger origin 0.0584
+/// + finger mesh 0.0538 - TCP 0.105).
+pub const FINGERTIP_BEYOND_TCP_M: f64 = 0.0072;
 /// Radius of a marker's tip, m.
 pub const MARKER_TIP_RADIUS_M: f64 = 0.004;
 
@@ -191,7 +194,7 @@ pub fn update(
     let wiper = match held {
         Some((i, o)) if o.spec.role == Role::Wiper => Some(Tool::Held { index: i }),
         None if gripper.opening_m < 0.01 => {
-            let tip = (gripper.tcp * Point3::new(0.0, 0.0, 0.005)).coords;
+            let tip = (gripper.tcp * Point3::new(0.0, 0.0, FINGERTIP_BEYOND_TCP_M)).coords;
             Some(Tool::Disc {
                 centre: tip,
                 radius_m: FINGERTIP_RADIUS_M,

@@ -66,6 +66,10 @@ impl Default for FrankaConfig {
     }
 }
 
+/// Height of the spout over the pouring point, m: lower, and the tilting container's wall
+/// knocks the cup.
+const POUR_CLEARANCE_M: f64 = 0.07;
+
 /// Gripper opening per finger when open, m.
 const OPEN_M: f64 = 0.04;
 
@@ -93,6 +97,17 @@ impl Segment {
             | Segment::Wait { duration_s } => *duration_s,
         }
     }
+}
+
+/// How long an interrupted arm takes to come to rest, s.
+const BRAKE_S: f64 = 0.05;
+
+/// An interrupted motion coming to rest.
+#[derive(Debug, Clone)]
+struct Brake {
+    from: Vec<f64>,
+    speed: Vec<f64>,
+    t_s: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -127,6 +142,7 @@ pub struct FrankaSim {
     exec: Option<Execution>,
     status: SkillStatus,
     interrupt_requested: bool,
+    brake: Option<Brake>,
 }
 
 fn top_down(yaw_rad: f64) -> UnitQuaternion<f64> {
@@ -175,6 +191,7 @@ impl FrankaSim {
             exec: None,
             status: SkillStatus::Idle,
             interrupt_requested: false,
+            brake: None,
         })
     }
 
@@ -350,12 +367,32 @@ impl FrankaSim {
 
     fn step_executor(&mut self) {
         let dt = self.cfg.physics.dt_s;
+        if let Some(b) = self.brake.as_mut() {
+            b.t_s = (b.t_s + dt).min(BRAKE_S);
+            let t = b.t_s;
+            let q: Vec<f64> = b
+                .from
+                .iter()
+                .zip(&b.speed)
+                .map(|(q, v)| q + v * (t - t * t / (2.0 * BRAKE_S)))
+                .collect();
+            let qdot: Vec<f64> = b.speed.iter().map(|v| v * (1.0 - t / BRAKE_S)).collect();
+            self.world.set_arm_targets(&q, Some(&qdot));
+            if t >= BRAKE_S {
+                self.brake = None;
+            }
+        }
         let Some(ex) = self.exec.as_mut() else { return };
         if self.interrupt_requested {
             self.interrupt_requested = false;
-            let q = self.world.arm_q();
-            // Hold here: the motors' targets become the measured positions, at zero speed.
-            self.world.set_arm_targets(&q, None);
+            // Brake: the targets keep moving on from the measured positions with the measured
+            // speeds, decelerating linearly to rest within BRAKE_S, then hold. A target
+            // jumping back to where the arm was would make it spring back.
+            self.brake = Some(Brake {
+                from: self.world.arm_q(),
+                speed: self.world.arm_qdot(),
+                t_s: 0.0,
+            });
             self.status = SkillStatus::Interrupted {
                 skill: ex.skill,
                 waypoint: ex.index.min(ex.segments.len().saturating_sub(1)),
@@ -500,15 +537,17 @@ impl FrankaSim {
             SkillCommand::Wiping { start_m } => {
                 let s = v(start_m);
                 let r = top_down(0.0);
-                // Height of the tool centre point that puts the wiping surface on the table.
+                // Height of the tool centre point that puts the wiping surface 4 mm over the
+                // surface: position control has no force control, and a tool pressed into the
+                // table drags and stalls (the wiping rule counts contact within 1 cm).
                 let dz = match held {
                     Some((i, obj)) => {
                         let o = &self.world.objects[i].spec;
-                        tcp.translation.z - triggers::lowest_point(&o.shape, &obj).z - 0.004
+                        tcp.translation.z - triggers::lowest_point(&o.shape, &obj).z + 0.004
                     }
                     None => {
                         out.push(Item::Grip(0.0, 0.5));
-                        0.01
+                        triggers::FINGERTIP_BEYOND_TCP_M + 0.004
                     }
                 };
                 let rows = 6;
@@ -567,23 +606,26 @@ impl FrankaSim {
                     radial
                 };
                 let spout_local = radial + Vector3::z() * h;
-                let spout = v(position_m) + Vector3::z() * 0.04;
+                let spout = v(position_m) + Vector3::z() * POUR_CLEARANCE_M;
                 let axis = Unit::new_normalize(Vector3::z().cross(&dir));
                 let tilted = |theta: f64| {
                     let rot = UnitQuaternion::from_axis_angle(&axis, theta) * obj.rotation;
                     at(spout - rot * spout_local, rot) * hand_to_obj.inverse()
                 };
-                let n = 8;
-                let max_tilt = 110.0_f64.to_radians();
-                out.push(Item::To(raised(&tilted(0.0), 0.08)));
+                // Start already tilted 45° about the spout: upright with its spout 4 cm over
+                // the rim, the container would stand in the cup.
+                let n = 6;
+                let (start, max_tilt) = (45.0_f64.to_radians(), 110.0_f64.to_radians());
+                let tilt = |i: usize| start + (max_tilt - start) * i as f64 / n as f64;
+                out.push(Item::To(raised(&tilted(start), 0.1)));
                 for i in 0..=n {
-                    out.push(Item::To(tilted(max_tilt * i as f64 / n as f64)));
+                    out.push(Item::To(tilted(tilt(i))));
                 }
                 out.push(Item::Wait(1.5));
                 for i in (0..n).rev() {
-                    out.push(Item::To(tilted(max_tilt * i as f64 / n as f64)));
+                    out.push(Item::To(tilted(tilt(i))));
                 }
-                out.push(Item::To(raised(&tilted(0.0), 0.08)));
+                out.push(Item::To(raised(&tilted(start), 0.1)));
             }
             SkillCommand::Pulling {
                 position_m,
@@ -796,6 +838,7 @@ impl RobotBackend for FrankaSim {
         command.check_params(&self.cfg.workspace)?;
         let (segments, final_q) = self.plan(command)?;
         self.interrupt_requested = false;
+        self.brake = None;
         self.status = SkillStatus::Running {
             skill,
             waypoint: 0,

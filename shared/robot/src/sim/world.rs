@@ -26,6 +26,8 @@ pub struct PhysicsConfig {
     pub arm_max_torque_nm: f64,
     /// Largest force of one finger motor, N (what squeezes a grasped object).
     pub finger_max_force_n: f64,
+    /// Natural frequency of the contact springs, Hz.
+    pub contact_hz: f64,
     /// Friction of the robot's links and fingers.
     pub robot_friction: f64,
     /// Pose of the arm's base in the world.
@@ -38,10 +40,15 @@ impl Default for PhysicsConfig {
             dt_s: 1.0 / 240.0,
             gravity_m_s2: 9.81,
             solver_iterations: 4,
-            arm_stiffness: 2000.0,
-            arm_damping: 90.0,
+            arm_stiffness: 6000.0,
+            // About twice critical (2 * sqrt(stiffness) = 155): the arm's coupled joints have
+            // a slower mode that critical damping of each joint leaves ringing.
+            arm_damping: 300.0,
             arm_max_torque_nm: 300.0,
-            finger_max_force_n: 40.0,
+            // Below the Panda hand's 70 N: enough for the tabletop objects, and light objects
+            // squeezed harder sink into the fingers (contacts are springs).
+            finger_max_force_n: 30.0,
+            contact_hz: 60.0,
             robot_friction: 1.0,
             base: Pose::IDENTITY,
         }
@@ -124,6 +131,12 @@ impl World {
         physics.gravity = Vector::new(0.0, 0.0, -(cfg.gravity_m_s2 as f32));
         physics.integration_parameters.dt = cfg.dt_s as f32;
         physics.integration_parameters.num_solver_iterations = cfg.solver_iterations.max(1);
+        // Stiffer contacts than rapier's default (30 Hz): a gripper squeezing a 0.15 kg cup at
+        // 30 N would otherwise sink ~1 cm into it. Penetration ~ (F/m) / (2π f)².
+        physics
+            .integration_parameters
+            .contact_softness
+            .natural_frequency = cfg.contact_hz as f32;
 
         // The table: a fixed slab whose top is z = 0.
         let t = scene.table;
@@ -325,7 +338,14 @@ impl World {
             if let Some((mb, id)) = self.physics.multibody_joints.get_mut(j.handle)
                 && let Some(link) = mb.link_mut(id)
             {
-                link.joint.data.set_motor(j.axis, target, 0.0, 400.0, 40.0);
+                // Force-based: the squeeze is a force (reaching its limit 1 cm short of the
+                // target), not an acceleration of the 0.1 kg finger, which would grip with ~1 N.
+                link.joint
+                    .data
+                    .set_motor_model(j.axis, MotorModel::ForceBased);
+                link.joint
+                    .data
+                    .set_motor(j.axis, target, 0.0, fmax / 0.01, 50.0);
                 link.joint.data.set_motor_max_force(j.axis, fmax);
             }
         }
