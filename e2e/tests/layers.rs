@@ -11,6 +11,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-decode", &[]),
     ("noir-bddl", &[]),
     ("noir-robot", &[]),
+    ("noir-session", &[]),
     ("noir-stimulus", &["noir-protocol"]),
     ("noir-frontend", &["noir-protocol", "noir-stimulus"]),
     (
@@ -35,6 +36,7 @@ const PURE: &[&str] = &[
     "noir-bddl",
     "noir-stimulus",
     "noir-robot",
+    "noir-session",
 ];
 const IMPURE_DEPS: &[&str] = &["tokio", "axum", "hyper", "web-sys", "wasm-bindgen", "mio"];
 

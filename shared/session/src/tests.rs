@@ -1,0 +1,368 @@
+#![allow(clippy::unwrap_used)]
+
+use super::*;
+
+/// Mug: Pick (orientation choice + position) or Push (position); sponge: Wipe (position);
+/// table: nothing.
+struct Catalog;
+
+impl SkillCatalog for Catalog {
+    fn skills_for(&self, object_id: &str) -> Vec<SkillChoice> {
+        let position = |name: &str| Param {
+            name: name.into(),
+            kind: ParamKind::Position {
+                start: [0.5, 0.0, 0.3],
+            },
+        };
+        match object_id {
+            "mug" => vec![
+                SkillChoice {
+                    skill: "pick".into(),
+                    params: vec![
+                        position("position"),
+                        Param {
+                            name: "orientation".into(),
+                            kind: ParamKind::Choice {
+                                labels: vec![
+                                    "0°".into(),
+                                    "45°".into(),
+                                    "90°".into(),
+                                    "135°".into(),
+                                ],
+                            },
+                        },
+                    ],
+                },
+                SkillChoice {
+                    skill: "push".into(),
+                    params: vec![position("start")],
+                },
+            ],
+            "sponge" => vec![SkillChoice {
+                skill: "wipe".into(),
+                params: vec![position("start")],
+            }],
+            _ => Vec::new(),
+        }
+    }
+}
+
+fn objects() -> Vec<ObjectChoice> {
+    ["mug", "sponge", "table"]
+        .iter()
+        .map(|id| ObjectChoice {
+            object_id: (*id).into(),
+            label: (*id).into(),
+        })
+        .collect()
+}
+
+fn session() -> Session {
+    Session::new(LoopConfig::default()).unwrap()
+}
+
+fn run(s: &mut Session, t_us: i64, e: Event) -> Vec<Command> {
+    s.handle(t_us, e, &Catalog)
+}
+
+fn accept(s: &mut Session, t: i64) -> Vec<Command> {
+    run(s, t, Event::Confirmation { clenched: false })
+}
+
+#[test]
+fn what_how_where_confirm_then_execute() {
+    let mut s = session();
+    assert_eq!(
+        run(&mut s, 0, Event::Start { objects: objects() }),
+        [Command::DecodeObject { objects: objects() }]
+    );
+    let c = run(
+        &mut s,
+        10,
+        Event::ObjectsRanked {
+            ranked: vec![0, 1, 2],
+        },
+    );
+    assert_eq!(
+        c,
+        [Command::Confirm {
+            proposal: Proposal::Object {
+                object_id: "mug".into()
+            }
+        }]
+    );
+    assert_eq!(
+        accept(&mut s, 20),
+        [Command::DecodeSkill {
+            object_id: "mug".into(),
+            skills: vec!["pick".into(), "push".into()],
+        }]
+    );
+    run(&mut s, 30, Event::SkillsRanked { ranked: vec![0, 1] });
+    assert_eq!(
+        accept(&mut s, 40),
+        [Command::ChoosePosition {
+            param: "position".into(),
+            start: [0.5, 0.0, 0.3]
+        }]
+    );
+    let c = run(
+        &mut s,
+        50,
+        Event::PositionChosen {
+            position: [0.4, 0.1, 0.25],
+        },
+    );
+    assert!(
+        matches!(&c[0], Command::Confirm { proposal: Proposal::Param { name, .. } } if name == "position")
+    );
+    assert_eq!(
+        accept(&mut s, 60),
+        [Command::DecodeOption {
+            param: "orientation".into(),
+            labels: vec!["0°".into(), "45°".into(), "90°".into(), "135°".into()],
+        }]
+    );
+    run(&mut s, 70, Event::OptionsRanked { ranked: vec![2, 0] });
+    let c = accept(&mut s, 80);
+    assert_eq!(
+        c,
+        [Command::RunSkill {
+            object_id: "mug".into(),
+            skill: "pick".into(),
+            params: vec![
+                ("position".into(), ParamValue::Position([0.4, 0.1, 0.25])),
+                ("orientation".into(), ParamValue::Choice(2)),
+            ],
+        }]
+    );
+    assert_eq!(s.stage(), Stage::Execute);
+    assert_eq!(
+        run(
+            &mut s,
+            90,
+            Event::SkillFinished {
+                outcome: SkillOutcome::Completed
+            }
+        ),
+        [Command::CheckGoal]
+    );
+    assert_eq!(s.n_skills_run(), 1);
+    // Not done yet: the loop starts over on the new scene.
+    let c = run(
+        &mut s,
+        100,
+        Event::GoalChecked {
+            satisfied: false,
+            objects: objects(),
+        },
+    );
+    assert_eq!(c, [Command::DecodeObject { objects: objects() }]);
+    // The records tell the story in order, with times.
+    let records = s.take_records();
+    let confirmed = records
+        .iter()
+        .filter(|r| matches!(r.what, RecordKind::Confirmed { .. }))
+        .count();
+    assert_eq!(confirmed, 4, "object, skill, two parameters");
+    assert!(records.windows(2).all(|w| w[0].t_us <= w[1].t_us));
+}
+
+#[test]
+fn a_rejection_proposes_the_next_ranked_then_decodes_again() {
+    let mut s = session();
+    run(&mut s, 0, Event::Start { objects: objects() });
+    run(
+        &mut s,
+        1,
+        Event::ObjectsRanked {
+            ranked: vec![1, 0, 2],
+        },
+    );
+    let c = run(&mut s, 2, Event::Confirmation { clenched: true });
+    assert_eq!(
+        c,
+        [Command::Confirm {
+            proposal: Proposal::Object {
+                object_id: "mug".into()
+            }
+        }],
+        "second-ranked after a rejection"
+    );
+    // Rejected again: max_alternatives (2) used up, so the objects are decoded again.
+    let c = run(&mut s, 3, Event::Confirmation { clenched: true });
+    assert_eq!(c, [Command::DecodeObject { objects: objects() }]);
+    let rejected = s
+        .take_records()
+        .into_iter()
+        .filter(|r| matches!(r.what, RecordKind::Rejected { .. }))
+        .count();
+    assert_eq!(rejected, 2);
+}
+
+#[test]
+fn an_object_no_skill_can_act_on_is_chosen_again() {
+    let mut s = session();
+    run(&mut s, 0, Event::Start { objects: objects() });
+    run(&mut s, 1, Event::ObjectsRanked { ranked: vec![2] });
+    assert_eq!(
+        accept(&mut s, 2),
+        [Command::DecodeObject { objects: objects() }]
+    );
+}
+
+#[test]
+fn bad_rankings_are_filtered_and_empty_ones_decode_again() {
+    let mut s = session();
+    run(&mut s, 0, Event::Start { objects: objects() });
+    // Out-of-range and repeated indices are dropped: 7, 1, 1 → [1].
+    let c = run(
+        &mut s,
+        1,
+        Event::ObjectsRanked {
+            ranked: vec![7, 1, 1],
+        },
+    );
+    assert_eq!(
+        c,
+        [Command::Confirm {
+            proposal: Proposal::Object {
+                object_id: "sponge".into()
+            }
+        }]
+    );
+    // Rejected with no alternative left: decode again.
+    let c = run(&mut s, 2, Event::Confirmation { clenched: true });
+    assert_eq!(c, [Command::DecodeObject { objects: objects() }]);
+    let c = run(&mut s, 3, Event::ObjectsRanked { ranked: vec![] });
+    assert_eq!(c, [Command::DecodeObject { objects: objects() }]);
+}
+
+#[test]
+fn a_clench_during_execution_interrupts_and_the_loop_goes_on() {
+    let mut s = session();
+    run(&mut s, 0, Event::Start { objects: objects() });
+    run(&mut s, 1, Event::ObjectsRanked { ranked: vec![1] });
+    accept(&mut s, 2);
+    run(&mut s, 3, Event::SkillsRanked { ranked: vec![0] });
+    accept(&mut s, 4);
+    run(
+        &mut s,
+        5,
+        Event::PositionChosen {
+            position: [0.3, 0.0, 0.2],
+        },
+    );
+    assert!(matches!(&accept(&mut s, 6)[0], Command::RunSkill { skill, .. } if skill == "wipe"));
+    assert_eq!(
+        run(&mut s, 7, Event::ClenchDuringExecution),
+        [Command::InterruptRobot]
+    );
+    assert_eq!(s.stage(), Stage::Interrupting);
+    let c = run(
+        &mut s,
+        8,
+        Event::SkillFinished {
+            outcome: SkillOutcome::Interrupted,
+        },
+    );
+    assert_eq!(c, [Command::CheckGoal]);
+    assert_eq!(s.n_skills_run(), 0, "an interrupted skill does not count");
+    assert!(
+        s.take_records()
+            .iter()
+            .any(|r| r.what == RecordKind::Interrupted && r.t_us == 7)
+    );
+}
+
+#[test]
+fn the_experimenter_can_override_pause_and_stop() {
+    let mut s = session();
+    run(&mut s, 0, Event::Start { objects: objects() });
+    // Override instead of the decoder.
+    let c = run(&mut s, 1, Event::Override { index: 1 });
+    assert!(
+        matches!(&c[0], Command::Confirm { proposal: Proposal::Object { object_id } } if object_id == "sponge")
+    );
+    assert!(s.take_records().iter().any(|r| matches!(
+        r.what,
+        RecordKind::Decided {
+            by_experimenter: true,
+            ..
+        }
+    )));
+    // Pause: decoder results are ignored until resumed, then the stage decodes again.
+    run(&mut s, 2, Event::Pause);
+    assert_eq!(s.stage(), Stage::Paused);
+    assert!(run(&mut s, 3, Event::Confirmation { clenched: false }).is_empty());
+    let c = run(&mut s, 4, Event::Resume);
+    assert_eq!(c, [Command::DecodeObject { objects: objects() }]);
+    // Stop during execution stops the robot.
+    run(&mut s, 5, Event::ObjectsRanked { ranked: vec![1] });
+    accept(&mut s, 6);
+    run(&mut s, 7, Event::SkillsRanked { ranked: vec![0] });
+    accept(&mut s, 8);
+    run(
+        &mut s,
+        9,
+        Event::PositionChosen {
+            position: [0.3, 0.0, 0.2],
+        },
+    );
+    accept(&mut s, 10);
+    assert_eq!(run(&mut s, 11, Event::Stop), [Command::InterruptRobot]);
+    assert_eq!(s.stage(), Stage::Stopped);
+    assert!(run(&mut s, 12, Event::Start { objects: objects() }).is_empty());
+}
+
+#[test]
+fn events_out_of_stage_are_recorded_as_ignored() {
+    let mut s = session();
+    assert!(run(&mut s, 0, Event::SkillsRanked { ranked: vec![0] }).is_empty());
+    let records = s.take_records();
+    assert!(matches!(&records[0].what, RecordKind::Ignored { event } if event == "SkillsRanked"));
+    assert!(
+        Session::new(LoopConfig {
+            max_alternatives: 0
+        })
+        .is_err()
+    );
+}
+
+#[test]
+fn the_task_finishes_when_the_goal_holds() {
+    let mut s = session();
+    run(&mut s, 0, Event::Start { objects: objects() });
+    run(&mut s, 1, Event::ObjectsRanked { ranked: vec![1] });
+    accept(&mut s, 2);
+    run(&mut s, 3, Event::SkillsRanked { ranked: vec![0] });
+    accept(&mut s, 4);
+    run(
+        &mut s,
+        5,
+        Event::PositionChosen {
+            position: [0.3, 0.0, 0.2],
+        },
+    );
+    accept(&mut s, 6);
+    run(
+        &mut s,
+        7,
+        Event::SkillFinished {
+            outcome: SkillOutcome::Completed,
+        },
+    );
+    let c = run(
+        &mut s,
+        8,
+        Event::GoalChecked {
+            satisfied: true,
+            objects: objects(),
+        },
+    );
+    assert_eq!(c, [Command::Finished]);
+    assert_eq!(s.stage(), Stage::Done);
+    // Records serialize for the recording.
+    let json = serde_json::to_string(&s.take_records()).unwrap();
+    assert!(json.contains("\"record\":\"goal_checked\""), "{json}");
+}
