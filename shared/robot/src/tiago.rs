@@ -9,7 +9,7 @@ use crate::backend::{JointState, RobotBackend, RobotState, SkillStatus};
 use crate::error::{LoadError, SkillError};
 use crate::kinematics::{iso_from_pose, pose_from_iso};
 
-use crate::scene::{ObjectState, Role, SceneSpec};
+use crate::scene::{ObjectState, Role, SceneSpec, Shape};
 use crate::skills::{RobotKind, SkillCommand, SkillName, SkillSchema, Workspace, schemas};
 use crate::triggers::{self, ObjectCondition, TriggerGripper, TriggerObject};
 
@@ -179,9 +179,30 @@ impl TiagoSim {
             })
     }
 
+    /// The point of an object's footprint nearest the base, world xy.
+    fn nearest_xy(&self, i: usize) -> [f64; 2] {
+        let o = &self.objects[i];
+        let local =
+            o.pose.inverse() * Point3::new(self.base[0], self.base[1], o.pose.translation.z);
+        let [hx, hy] = o.spec.shape.half_footprint_m();
+        let p = match o.spec.shape {
+            Shape::Box { .. } => Point3::new(local.x.clamp(-hx, hx), local.y.clamp(-hy, hy), 0.0),
+            _ => {
+                let r = local.x.hypot(local.y);
+                if r <= hx {
+                    Point3::new(local.x, local.y, 0.0)
+                } else {
+                    Point3::new(local.x * hx / r, local.y * hx / r, 0.0)
+                }
+            }
+        };
+        let w = o.pose * p;
+        [w.x, w.y]
+    }
+
     fn in_reach(&self, skill: SkillName, i: usize) -> Result<(), SkillError> {
-        let p = self.objects[i].pose.translation;
-        let d = (p.x - self.base[0]).hypot(p.y - self.base[1]);
+        let [x, y] = self.nearest_xy(i);
+        let d = (x - self.base[0]).hypot(y - self.base[1]);
         if d <= self.cfg.reach_m {
             Ok(())
         } else {
@@ -318,11 +339,22 @@ impl TiagoSim {
                     let inside = matches!(act, ArmAct::DropBy(_))
                         && matches!(target.spec.role, Role::Container { .. });
                     let z = if inside { -top } else { top };
+                    // On a large surface, where the arm reaches: 10 cm in from its nearest
+                    // edge (or at its centre when that is nearer).
+                    let [nx, ny] = self.nearest_xy(t);
+                    let (cx, cy) = (target.pose.translation.x, target.pose.translation.y);
+                    let to_centre = (cx - nx).hypot(cy - ny);
+                    let a = if to_centre > 1e-9 {
+                        (0.1 / to_centre).min(1.0)
+                    } else {
+                        0.0
+                    };
+                    let (x, y) = (nx + (cx - nx) * a, ny + (cy - ny) * a);
                     let c = target.pose * Point3::new(0.0, 0.0, z);
                     let half = self.objects[h].spec.shape.half_height_m();
                     let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.base[2]);
                     self.objects[h].pose =
-                        Isometry3::from_parts(Translation3::new(c.x, c.y, c.z + half), yaw);
+                        Isometry3::from_parts(Translation3::new(x, y, c.z + half), yaw);
                 }
             }
             ArmAct::PourInto(_) => self.tilt_over = None,
