@@ -41,6 +41,14 @@ pub enum LoadError {
     /// The scene description is not usable.
     #[error(transparent)]
     Scene(#[from] SceneError),
+    /// A setting is not usable.
+    #[error("setting {field}: {reason}")]
+    BadConfig {
+        /// The setting.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 use crate::pose::Pose;

@@ -124,6 +124,26 @@ impl TiagoSim {
     /// A Tiago in `scene` with these settings.
     pub fn new(scene: &SceneSpec, cfg: TiagoConfig) -> Result<Self, LoadError> {
         scene.validate()?;
+        for p in &cfg.poses {
+            if ![p.x_m, p.y_m, p.yaw_rad].iter().all(|v| v.is_finite()) {
+                return Err(LoadError::BadConfig {
+                    field: format!("poses.{}", p.id),
+                    reason: "not finite".into(),
+                });
+            }
+        }
+        let rates = [
+            cfg.linear_speed_m_s,
+            cfg.angular_speed_rad_s,
+            cfg.dt_s,
+            cfg.arm_motion_s,
+        ];
+        if !rates.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(LoadError::BadConfig {
+                field: "speeds, dt_s, arm_motion_s".into(),
+                reason: "must be finite and positive".into(),
+            });
+        }
         let objects = scene
             .objects
             .iter()

@@ -493,3 +493,61 @@ fn bad_scenes_are_refused() {
     settle(&mut empty, 0.1);
     assert!(empty.objects().is_empty());
 }
+
+#[test]
+fn wiping_with_a_held_sponge_cleans_under_the_sponge() {
+    let sponge = ObjectSpec::new(
+        "sponge",
+        "sponge.n.01",
+        Shape::Box {
+            size_m: [0.07, 0.05, 0.03],
+        },
+        Pose::at([0.45, -0.2, 0.015]),
+        0.03,
+    )
+    .with_role(Role::Wiper);
+    let mut sim = sim(vec![sponge, stain("spill", 0.5, 0.1)]);
+    run(
+        &mut sim,
+        SkillCommand::Picking {
+            position_m: [0.45, -0.2, 0.02],
+            orientation: PickOrientation::TopDown,
+        },
+    );
+    assert_eq!(sim.held_object().as_deref(), Some("sponge"));
+    run(
+        &mut sim,
+        SkillCommand::Wiping {
+            start_m: [0.5, 0.1, 0.0],
+        },
+    );
+    let left = stain_left(&sim, "spill");
+    assert!(left < 0.05, "{:.0}% of the stain is left", left * 100.0);
+    assert_eq!(sim.held_object().as_deref(), Some("sponge"));
+}
+
+#[test]
+fn unusable_settings_are_refused() {
+    let mut cfg = noir_robot::FrankaConfig::default();
+    cfg.home_q_rad[3] = 1.0; // the elbow only bends one way: [-3.14, 0]
+    let err = noir_robot::FrankaSim::with_config(
+        &noir_robot::sim::ArmDescription::panda(),
+        &scene(vec![]),
+        cfg,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, noir_robot::LoadError::BadConfig { ref field, .. } if field == "home_q_rad"),
+        "{err:?}"
+    );
+    let mut cfg = noir_robot::FrankaConfig::default();
+    cfg.physics.dt_s = f64::NAN;
+    assert!(
+        noir_robot::FrankaSim::with_config(
+            &noir_robot::sim::ArmDescription::panda(),
+            &scene(vec![]),
+            cfg
+        )
+        .is_err()
+    );
+}

@@ -178,7 +178,20 @@ impl FrankaSim {
         cfg: FrankaConfig,
     ) -> Result<Self, LoadError> {
         scene.validate()?;
+        let dt = cfg.physics.dt_s;
+        if !(dt.is_finite() && dt > 0.0 && dt <= 0.05) {
+            return Err(LoadError::BadConfig {
+                field: "physics.dt_s".into(),
+                reason: format!("{dt} is not in (0, 0.05]"),
+            });
+        }
         let mut world = World::new(desc, scene, cfg.physics.clone())?;
+        if !world.arm.chain.within_limits(&cfg.home_q_rad, 1e-9) {
+            return Err(LoadError::BadConfig {
+                field: "home_q_rad".into(),
+                reason: format!("{:?} is not within the joint limits", cfg.home_q_rad),
+            });
+        }
         let fingers = vec![OPEN_M; world.arm.fingers.len()];
         world.set_configuration(&cfg.home_q_rad, &fingers);
         let conditions = scene.objects.iter().map(ObjectCondition::new).collect();
