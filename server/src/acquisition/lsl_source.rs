@@ -1,15 +1,25 @@
 //! A Lab Streaming Layer stream as a [`Source`]: resolved by property (`type=EEG`,
-//! `name=NetStation`, ...), pulled with liblsl's clock synchronisation and dejittering, its
-//! LSL timestamps mapped onto this process's clock (µs since the source opened). A stream that
-//! disappears is re-resolved and reopened; the time it was away arrives as a gap.
+//! `name=NetStation`, ...), pulled with liblsl's clock synchronisation and dejittering (so
+//! stamps arrive on this machine's LSL clock), then mapped onto the server clock by a
+//! [`ClockMap`] that re-measures the LSL-to-server offset every [`CLOCK_EVERY_S`] (tightest
+//! bound wins). A stream that disappears is re-resolved and reopened: the chunks say when it was
+//! lost and when it is back ([`SourceNote`]), and the ring sees the time it was away as a gap.
 
+use std::sync::Arc;
+
+use super::clock::{Clock, ClockMap};
 use super::lsl::{Inlet, Lsl, LslError};
-use super::replay::{Chunk, Marker, Source, SourceError, StreamInfo};
+use super::replay::{Chunk, Marker, Source, SourceError, SourceNote, StreamInfo};
 
 /// Seconds of samples liblsl buffers for us while we are not pulling.
 const BUFFER_S: f64 = 30.0;
 /// How long a pull waits for data.
 const PULL_TIMEOUT_S: f64 = 0.05;
+/// How often the LSL clock is measured against the server clock (and the inlet's time
+/// correction read).
+pub const CLOCK_EVERY_S: f64 = 5.0;
+/// How long one re-resolve attempt waits while the stream is lost.
+const RERESOLVE_ATTEMPT_S: f64 = 0.5;
 
 #[derive(Debug)]
 pub struct LslSource {
@@ -18,10 +28,13 @@ pub struct LslSource {
     value: String,
     inlet: Inlet,
     info: StreamInfo,
-    /// LSL local clock at open: LSL time `t` is `(t - t0) * 1e6` µs on our clock.
-    t0_lsl_s: f64,
-    /// How long to keep re-resolving a lost stream before giving up.
-    reresolve_s: f64,
+    clock: ClockMap,
+    /// Server time of the last clock measurement.
+    clock_at_us: i64,
+    /// How long to keep re-resolving a lost stream before giving up (`None`: forever).
+    reresolve_s: Option<f64>,
+    /// Server time the stream was lost, while it is.
+    lost_since_us: Option<i64>,
     samples: Vec<f32>,
     stamps: Vec<f64>,
 }
@@ -34,8 +47,28 @@ fn live(stream: &str, e: &LslError) -> SourceError {
 }
 
 impl LslSource {
-    /// Resolves `query` (`PROP=VALUE`) within `timeout_s` and opens the first stream found.
+    /// Resolves `query` (`PROP=VALUE`) within `timeout_s` and opens the first stream found;
+    /// stamps are µs since this call (a fresh clock: what `noir record` writes). A lost stream
+    /// is re-resolved for up to 10 s, then the source fails.
     pub fn open(lsl: Lsl, query: &str, timeout_s: f64) -> Result<Self, SourceError> {
+        let mut source = Self::open_on(
+            lsl,
+            query,
+            timeout_s,
+            Arc::new(crate::hub::ServerClock::new()),
+        )?;
+        source.reresolve_s = Some(10.0);
+        Ok(source)
+    }
+
+    /// [`LslSource::open`] stamping on `clock` (the server's), re-resolving a lost stream for
+    /// as long as it takes.
+    pub fn open_on(
+        lsl: Lsl,
+        query: &str,
+        timeout_s: f64,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Self, SourceError> {
         let Some((prop, value)) = query.split_once('=') else {
             return Err(SourceError::Live {
                 stream: query.to_owned(),
@@ -60,14 +93,19 @@ impl LslSource {
                 detail: "has an irregular rate; EEG needs a nominal sampling rate".into(),
             });
         }
+        let lsl_clock = lsl.clone();
+        let clock = ClockMap::new(Box::new(move || lsl_clock.local_clock()), clock);
         Ok(Self {
-            t0_lsl_s: lsl.local_clock(),
+            // Measured just now by ClockMap::new; the first chunk reports it.
+            clock_at_us: i64::MIN,
+            clock,
             lsl,
             prop: prop.to_owned(),
             value: value.to_owned(),
             inlet,
             info,
-            reresolve_s: 10.0,
+            reresolve_s: None,
+            lost_since_us: None,
             samples: Vec::new(),
             stamps: Vec::new(),
         })
@@ -95,6 +133,64 @@ impl LslSource {
         }
         Inlet::open(lsl, &info, BUFFER_S, timeout_s).map_err(|e| live(&query, &e))
     }
+
+    /// The LSL clock (`local_clock`, s) mapped onto the server clock in use.
+    pub fn clock_map(&self) -> &ClockMap {
+        &self.clock
+    }
+
+    /// Re-measure the clocks when due; the note to pass on.
+    fn clock_note(&mut self) -> Option<SourceNote> {
+        let now_us = self.clock.server().now_us();
+        if self.clock_at_us != i64::MIN
+            && ((now_us - self.clock_at_us) as f64) < CLOCK_EVERY_S * 1e6
+        {
+            return None;
+        }
+        self.clock_at_us = now_us;
+        self.clock.measure();
+        let best = self.clock.best();
+        // Returns at once after the first estimate; before that, unknown.
+        let time_correction_s = self.inlet.time_correction(0.0).ok();
+        Some(SourceNote::Clock {
+            at_server_us: best.at_server_us,
+            source_minus_server_s: best.offset_us / 1e6,
+            uncertainty_s: best.uncertainty_us / 1e6,
+            time_correction_s,
+        })
+    }
+
+    /// While lost: one short re-resolve attempt. `Ok(true)` once the stream is back.
+    fn try_reopen(&mut self, lost_us: i64, now_us: i64) -> Result<bool, SourceError> {
+        match Self::connect(&self.lsl, &self.prop, &self.value, RERESOLVE_ATTEMPT_S) {
+            Ok(inlet) if inlet.info().n_channels() != self.info.n_channels => {
+                Err(SourceError::Live {
+                    stream: self.info.name.clone(),
+                    detail: format!(
+                        "came back with {} channels instead of {}",
+                        inlet.info().n_channels(),
+                        self.info.n_channels
+                    ),
+                })
+            }
+            Ok(inlet) => {
+                self.inlet = inlet;
+                // A new outlet has a new clock offset: measure now.
+                self.clock_at_us = i64::MIN;
+                Ok(true)
+            }
+            Err(e) => {
+                let away_s = (now_us - lost_us) as f64 / 1e6;
+                match self.reresolve_s {
+                    Some(limit) if away_s > limit => Err(SourceError::Live {
+                        stream: self.info.name.clone(),
+                        detail: format!("lost and not back within {limit} s: {e}"),
+                    }),
+                    _ => Ok(false),
+                }
+            }
+        }
+    }
 }
 
 impl Source for LslSource {
@@ -106,41 +202,53 @@ impl Source for LslSource {
         self.samples.clear();
         self.stamps.clear();
         let mut markers = Vec::new();
+        let mut notes = Vec::new();
+        if let Some(lost_us) = self.lost_since_us {
+            let now_us = self.clock.server().now_us();
+            if !self.try_reopen(lost_us, now_us)? {
+                return Ok(Some(Chunk::default()));
+            }
+            self.lost_since_us = None;
+            let now_us = self.clock.server().now_us();
+            let away_s = (now_us - lost_us) as f64 / 1e6;
+            notes.push(SourceNote::Back {
+                t_us: now_us,
+                away_s,
+            });
+            markers.push(Marker {
+                t_us: now_us,
+                text: format!("lsl stream back after {away_s:.1} s (re-resolved)"),
+            });
+        }
+        notes.extend(self.clock_note());
         match self
             .inlet
             .pull_chunk(&mut self.samples, &mut self.stamps, 4096, PULL_TIMEOUT_S)
         {
             Ok(_) => {}
             Err(LslError::Lost { .. }) => {
-                let now_us = ((self.lsl.local_clock() - self.t0_lsl_s) * 1e6).round() as i64;
-                let inlet = Self::connect(&self.lsl, &self.prop, &self.value, self.reresolve_s)?;
-                if inlet.info().n_channels() != self.info.n_channels {
-                    return Err(SourceError::Live {
-                        stream: self.info.name.clone(),
-                        detail: format!(
-                            "came back with {} channels instead of {}",
-                            inlet.info().n_channels(),
-                            self.info.n_channels
-                        ),
-                    });
-                }
-                self.inlet = inlet;
+                let now_us = self.clock.server().now_us();
+                self.lost_since_us = Some(now_us);
+                notes.push(SourceNote::Lost { t_us: now_us });
                 markers.push(Marker {
                     t_us: now_us,
-                    text: "lsl stream lost; re-resolved".into(),
+                    text: "lsl stream lost".into(),
                 });
             }
             Err(e) => return Err(live(&self.info.name, &e)),
         }
+        // One mapping per chunk, so frames of a chunk keep their exact spacing.
+        let offset_us = self.clock.best().offset_us;
         let t_us = self
             .stamps
             .iter()
-            .map(|&t| ((t - self.t0_lsl_s) * 1e6).round() as i64)
+            .map(|&t| (t * 1e6 - offset_us).round() as i64)
             .collect();
         Ok(Some(Chunk {
             frames: std::mem::take(&mut self.samples),
             t_us,
             markers,
+            notes,
         }))
     }
 }

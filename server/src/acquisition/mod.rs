@@ -2,6 +2,8 @@
 //! sample stamped on the server clock.
 
 pub mod check;
+pub mod clock;
+pub mod frames;
 pub mod lsl;
 pub mod lsl_source;
 pub mod montage;

@@ -93,10 +93,11 @@ pub fn record(
         xdf.push_f32(eeg, &chunk.frames, &t_s)?;
         let mut texts = Vec::new();
         let mut stamps = Vec::new();
+        // A source's own events (an LSL stream lost, back) are kept whatever the frames.
         for m in chunk
             .markers
             .iter()
-            .filter(|m| chunk.t_us.last().is_some_and(|&l| m.t_us <= l))
+            .filter(|m| chunk.t_us.last().is_none_or(|&l| m.t_us <= l))
         {
             texts.push(m.text.clone());
             stamps.push(m.t_us as f64 / 1e6);

@@ -32,6 +32,28 @@ pub struct Chunk {
     pub frames: Vec<f32>,
     pub t_us: Vec<i64>,
     pub markers: Vec<Marker>,
+    /// What happened to the source itself since the last chunk (a live stream lost or back,
+    /// its clock measured).
+    pub notes: Vec<SourceNote>,
+}
+
+/// Something a live source says about itself rather than about the EEG.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SourceNote {
+    /// The stream went away at `t_us` (server clock); chunks stay empty until it is back.
+    Lost { t_us: i64 },
+    /// The stream is back at `t_us` after `away_s` seconds (re-resolved and reopened).
+    Back { t_us: i64, away_s: f64 },
+    /// The source's clock was measured against the server clock at `at_server_us`:
+    /// `source_minus_server_s` is the source clock (LSL's `local_clock`) minus the server
+    /// clock, within ± `uncertainty_s`; `time_correction_s`, when known, is what liblsl adds to
+    /// the remote outlet's stamps to put them on this machine's LSL clock.
+    Clock {
+        at_server_us: i64,
+        source_minus_server_s: f64,
+        uncertainty_s: f64,
+        time_correction_s: Option<f64>,
+    },
 }
 
 /// A source of EEG chunks: a live amplifier or a recording.
@@ -258,6 +280,7 @@ impl Source for Replay {
             frames: self.frames[start * n_ch..end * n_ch].to_vec(),
             t_us,
             markers,
+            notes: Vec::new(),
         }))
     }
 }

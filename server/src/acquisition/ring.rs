@@ -294,6 +294,27 @@ impl StreamRing {
         Ok(out)
     }
 
+    /// The newest `round(window_s * sfreq)` frames: their first frame's server time and the
+    /// window as [`StreamRing::window`] gives it. Refused while the ring holds fewer frames, or
+    /// when those frames overlap a gap.
+    pub fn latest(&self, window_s: f64) -> Result<(i64, Vec<f64>), RingError> {
+        if window_s.is_nan() || window_s <= 0.0 {
+            return Err(RingError::Length { window_s });
+        }
+        let n_samples = ((window_s * self.sfreq_hz).round() as u64).max(1);
+        let newest_us = self.span_us().map_or(i64::MIN, |s| s.1);
+        if n_samples > self.len() as u64 {
+            let period_us = self.period_us();
+            return Err(RingError::NotYet {
+                start_us: newest_us.saturating_sub((n_samples as f64 * period_us).round() as i64),
+                end_us: newest_us,
+                newest_us,
+            });
+        }
+        let start_us = self.t_us[self.slot(self.written - n_samples)];
+        Ok((start_us, self.window(start_us, window_s)?))
+    }
+
     /// The epoch `[t_event + offset_s, + window_s)` around an event (e.g. a stimulus onset).
     pub fn epoch(
         &self,
@@ -340,6 +361,26 @@ mod tests {
             ring.window(2_950_000, 0.1),
             Err(RingError::NotYet { .. })
         ));
+    }
+
+    #[test]
+    fn the_latest_window_is_the_newest_frames() {
+        let mut ring = StreamRing::new(2, 100.0, 5.0);
+        assert!(matches!(ring.latest(0.1), Err(RingError::NotYet { .. })));
+        let (x, t) = frames(0, 300);
+        ring.push(&x, &t).unwrap();
+        let (start_us, w) = ring.latest(0.03).unwrap();
+        assert_eq!(start_us, 2_970_000);
+        assert_eq!(w, vec![2970.0, 2980.0, 2990.0, 2971.0, 2981.0, 2991.0]);
+        assert!(matches!(ring.latest(3.5), Err(RingError::NotYet { .. })));
+        // A gap among the newest frames withholds the window.
+        let (x, t) = frames(305, 10);
+        ring.push(&x, &t).unwrap();
+        assert!(matches!(
+            ring.latest(0.2),
+            Err(RingError::ContainsGap { .. })
+        ));
+        assert!(ring.latest(0.05).is_ok());
     }
 
     #[test]

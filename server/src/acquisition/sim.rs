@@ -10,19 +10,25 @@
 //!   imagining a movement desynchronises mu/beta over the contralateral hand area (C3 for the
 //!   right hand, C4 for the left) or the vertex (Cz, feet);
 //! - mains interference;
-//! - SSVEP over occipital sites: the attended stimulus's luminance *as a display renders it*
-//!   (frame by frame at the refresh rate, sinusoidally sampled as flicker stimuli are drawn),
+//! - SSVEP over occipital sites: the attended stimulus's luminance *as a display renders it*,
 //!   delayed by the visual latency (~140 ms) and smoothed by the cortex's low-pass response,
-//!   so it carries the harmonics and the frame quantisation a real display produces;
+//!   so it carries the harmonics and the frame quantisation a real display produces. Looking at
+//!   a flicker *target* ([`LiveIntent::look_at_target`]) reads that luminance from the participant
+//!   page's own frame log ([`super::frames::Luminance`]): what was really presented, frame by
+//!   frame, dropped frames included; with no frames (nothing flickering, the page hidden) there
+//!   is no drive. Looking at a frequency ([`Intent::look_at_hz`]) renders an idealised display
+//!   instead (frame by frame at `refresh_hz`, sinusoidally sampled);
 //! - broadband EMG bursts while the jaw is clenched, strongest at temporal and frontal sites.
 //!
 //! Samples are in volts, as the recordings in `shared/data/eeg` are.
 
 use std::f64::consts::TAU;
+use std::sync::{Arc, Mutex};
 
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
 
+use super::frames::{Luminance, TargetRef};
 use super::replay::{Chunk, Source, SourceError, StreamInfo};
 
 /// Imagined movement.
@@ -36,10 +42,20 @@ pub enum Imagery {
 /// What the participant does from `start_s` on (until the next step).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Intent {
-    /// Flicker frequency of the object looked at, Hz; `None`: looking at nothing flickering.
+    /// Flicker frequency of the object looked at, on an idealised display, Hz; `None`: looking
+    /// at nothing flickering.
     pub look_at_hz: Option<f64>,
     pub imagine: Option<Imagery>,
     pub clench: bool,
+}
+
+/// What the participant does in a live session ([`Simulator::with_live_intent`]): an
+/// [`Intent`], and the flicker target looked at as the participant page presents it (read
+/// through [`Simulator::with_luminance`]), which takes precedence over `intent.look_at_hz`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LiveIntent {
+    pub intent: Intent,
+    pub look_at_target: Option<TargetRef>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -213,6 +229,12 @@ pub struct Simulator {
     t0_us: i64,
     /// Frames to produce in all (`None`: endless).
     n_frames: Option<u64>,
+    /// Where `look_at_target` reads the presented luminance from.
+    luminance: Option<Arc<dyn Luminance>>,
+    /// When set, the intent comes from here (changed at run time) instead of the script.
+    live_intent: Option<Arc<Mutex<LiveIntent>>>,
+    /// `live_intent`, read once per chunk.
+    chunk_intent: Option<LiveIntent>,
 }
 
 impl Simulator {
@@ -250,10 +272,54 @@ impl Simulator {
             ssvep_lp: 0.0,
             frame: 0,
             t0_us,
+            luminance: None,
+            live_intent: None,
+            chunk_intent: None,
         }
     }
 
+    /// Read the luminance of `look_at_target` targets from `luminance` (the frame feed of the
+    /// participant page) at each sample's server time `t0_us + frame / sfreq_hz`.
+    pub fn with_luminance(mut self, luminance: Arc<dyn Luminance>) -> Self {
+        self.luminance = Some(luminance);
+        self
+    }
+
+    /// Follow `intent` (read at every chunk) instead of the script, so a session or a test can
+    /// change what the participant does while the stream runs.
+    pub fn with_live_intent(mut self, intent: Arc<Mutex<LiveIntent>>) -> Self {
+        self.live_intent = Some(intent);
+        self
+    }
+
+    /// Server-clock time of the last frame of the next chunk, `None` when the simulation is
+    /// over: a paced caller waits until then (and for the frames its eye needs) before asking.
+    pub fn next_chunk_last_us(&self) -> Option<i64> {
+        let n = self.frames_in_next_chunk();
+        (n > 0).then(|| self.stamp(self.frame + n - 1))
+    }
+
+    fn frames_in_next_chunk(&self) -> u64 {
+        let per_chunk = ((self.config.chunk_s * self.config.sfreq_hz).round() as u64).max(1);
+        let remaining = self
+            .n_frames
+            .map_or(per_chunk, |n| n.saturating_sub(self.frame));
+        per_chunk.min(remaining)
+    }
+
+    fn stamp(&self, frame: u64) -> i64 {
+        self.t0_us + (frame as f64 * 1e6 / self.config.sfreq_hz).round() as i64
+    }
+
+    /// The simulation settings.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
     fn intent_at(&self, t_s: f64) -> Intent {
+        if let Some(live) = self.chunk_intent {
+            return live.intent;
+        }
         self.script
             .iter()
             .take_while(|s| s.start_s <= t_s)
@@ -283,9 +349,26 @@ impl Simulator {
         let intent = self.intent_at(t_s);
         let seen = self.intent_at(t_s - self.config.latency_s);
         // SSVEP drive: what the eye saw one latency ago, through a ~25 Hz first-order low-pass.
-        let drive = seen.look_at_hz.map_or(0.0, |f| {
-            self.rendered_luminance(f, t_s - self.config.latency_s) - 0.5
-        });
+        let target = self.chunk_intent.and_then(|live| live.look_at_target);
+        let drive = match (target, &self.luminance) {
+            (Some(target), Some(luminance)) => {
+                let seen_us = self.stamp(self.frame) - (self.config.latency_s * 1e6).round() as i64;
+                luminance
+                    .intensity(target, seen_us)
+                    .map(|v| f64::from(v) - 0.5)
+            }
+            (Some(_), None) => None,
+            (None, _) => seen
+                .look_at_hz
+                .map(|f| self.rendered_luminance(f, t_s - self.config.latency_s) - 0.5),
+        };
+        // Attention follows what the eye has on screen (the frame log), or, on the idealised
+        // display, the intent itself.
+        let looking = match target {
+            Some(_) => drive.is_some(),
+            None => intent.look_at_hz.is_some(),
+        };
+        let drive = drive.unwrap_or(0.0);
         let alpha_lp = 1.0 - (-TAU * 25.0 / fs).exp();
         self.ssvep_lp += alpha_lp * (drive - self.ssvep_lp);
         let erd = |which: Imagery| {
@@ -304,11 +387,7 @@ impl Simulator {
         let shared = pink(&mut self.shared_pink, white);
         let e = self.gauss();
         // Attending a flickering object blocks part of the posterior alpha, as visual attention does.
-        let attention = if intent.look_at_hz.is_some() {
-            0.5
-        } else {
-            1.0
-        };
+        let attention = if looking { 0.5 } else { 1.0 };
         let alpha = attention * self.config.alpha_uv * self.alpha.step(e);
         let mut mu = [0.0; 3];
         for g in 0..3 {
@@ -358,24 +437,25 @@ impl Source for Simulator {
     }
 
     fn next_chunk(&mut self) -> Result<Option<Chunk>, SourceError> {
-        let per_chunk = ((self.config.chunk_s * self.config.sfreq_hz).round() as u64).max(1);
-        let remaining = self
-            .n_frames
-            .map_or(per_chunk, |n| n.saturating_sub(self.frame));
-        let n = per_chunk.min(remaining);
+        let n = self.frames_in_next_chunk();
         if n == 0 {
             return Ok(None);
         }
+        self.chunk_intent = self.live_intent.as_ref().map(|shared| {
+            *shared
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+        });
         let mut frames = Vec::with_capacity(n as usize * self.info.n_channels);
         let mut t_us = Vec::with_capacity(n as usize);
         for _ in 0..n {
-            t_us.push(self.t0_us + (self.frame as f64 * 1e6 / self.config.sfreq_hz).round() as i64);
+            t_us.push(self.stamp(self.frame));
             self.sample_frame(&mut frames);
         }
         Ok(Some(Chunk {
             frames,
             t_us,
-            markers: Vec::new(),
+            ..Chunk::default()
         }))
     }
 }
