@@ -71,6 +71,10 @@ impl TestServer {
         config.server.port = 0;
         config.server.static_dir = workspace_root().join("static");
         config.server.experimenter_token = TEST_TOKEN.into();
+        // No session file per test server and no LSL outlet on the network; tests of those
+        // turn them on in `configure`.
+        config.recording.dir = PathBuf::new();
+        config.lsl.marker_outlet = false;
         configure(&mut config);
         let handle = noir_server::start(&config).await?;
         Ok(Self { handle })
@@ -556,5 +560,138 @@ pub fn screenshot_stats(png_bytes: &[u8]) -> Result<ScreenshotStats> {
         n_distinct_colours: colours.len(),
         centre_rgb: px(w / 2, h / 2),
         corner_rgb: px(2, h - 3),
+    })
+}
+
+/// A participant page's frames for a flicker: presented every `1 / refresh_hz` from `onset_us`
+/// (server clock) until `end_us`, each with every target's intensity as the page computes it
+/// (`noir_stimulus::modulation`), indices from `first_index`.
+pub fn flicker_frames(
+    targets: &[noir_protocol::stimulus::FlickerTarget],
+    mode: noir_protocol::stimulus::FlickerMode,
+    onset_us: i64,
+    end_us: i64,
+    refresh_hz: f64,
+    first_index: u64,
+) -> Vec<noir_protocol::stimulus::FrameRecord> {
+    let period_s = 1.0 / refresh_hz;
+    let mut frames = Vec::new();
+    for k in 0u64.. {
+        let t_s = k as f64 * period_s;
+        let t_us = onset_us + (t_s * 1e6).round() as i64;
+        if t_us >= end_us {
+            break;
+        }
+        let intensities = targets
+            .iter()
+            .map(|t| {
+                noir_stimulus::modulation::intensity(mode, t.freq_hz, t.phase_rad, t_s, period_s)
+                    as f32
+            })
+            .collect();
+        frames.push(noir_protocol::stimulus::FrameRecord {
+            index: first_index + k,
+            t_present_server_us: t_us,
+            n_missed_before: 0,
+            intensities,
+        });
+    }
+    frames
+}
+
+/// A flicker a [`play_flicker`] page showed, and every frame it reported.
+#[derive(Debug, Clone)]
+pub struct PlayedFlicker {
+    pub seq: u32,
+    pub mode: noir_protocol::stimulus::FlickerMode,
+    pub targets: Vec<noir_protocol::stimulus::FlickerTarget>,
+    pub onset_us: i64,
+    pub end_us: i64,
+    pub frames: Vec<noir_protocol::stimulus::FrameRecord>,
+}
+
+/// Play a participant page through one flicker of `duration_s`, as the real page does: answer
+/// `measure_refresh` with `refresh_hz`, take the flicker screen, report it shown at its onset,
+/// and send its frames in real time, batched every 250 ms (the page's `FRAME_LOG_PERIOD`), a
+/// frame only once its presentation time has passed on the server clock (estimated from the
+/// screen's own stamp), until the flicker's end.
+pub async fn play_flicker(
+    page: &mut WsClient,
+    refresh_hz: f64,
+    duration_s: f64,
+) -> Result<PlayedFlicker> {
+    use noir_protocol::stimulus::{RefreshReport, Screen};
+    let ev = page
+        .recv_until(|m| matches!(m, ServerMessage::MeasureRefresh { .. }))
+        .await?;
+    let ServerMessage::MeasureRefresh { seq, .. } = ev.msg else {
+        bail!("expected measure_refresh, got {ev:?}");
+    };
+    page.send(ClientMessage::RefreshMeasured {
+        seq: Some(seq),
+        report: RefreshReport {
+            refresh_hz,
+            period_us: 1e6 / refresh_hz,
+            n_intervals: refresh_hz as u32 - 1,
+            n_dropped: 0,
+            jitter_us: 50.0,
+        },
+    })
+    .await?;
+    let ev = page
+        .recv_until(|m| {
+            matches!(
+                m,
+                ServerMessage::ShowScreen {
+                    screen: Screen::Flicker { .. },
+                    ..
+                }
+            )
+        })
+        .await?;
+    // The server clock here: the screen's stamp plus the time since it arrived.
+    let (stamp_us, arrived) = (ev.t_server_us, Instant::now());
+    let server_now_us = move || stamp_us + arrived.elapsed().as_micros() as i64;
+    let ServerMessage::ShowScreen {
+        seq,
+        screen: Screen::Flicker { mode, targets, .. },
+        at_server_us,
+    } = ev.msg
+    else {
+        unreachable!("matched above");
+    };
+    let onset_us = at_server_us.context("a flicker screen is timed")?;
+    let end_us = onset_us + (duration_s * 1e6).round() as i64;
+    page.send(ClientMessage::ScreenShown {
+        seq,
+        frame_index: 1_000,
+        t_shown_server_us: onset_us,
+    })
+    .await?;
+    let frames = flicker_frames(&targets, mode, onset_us, end_us, refresh_hz, 1_000);
+    let mut sent = 0;
+    while sent < frames.len() {
+        tokio::time::sleep(Duration::from_millis(250)).await;
+        let now_us = server_now_us();
+        let due = frames[sent..]
+            .iter()
+            .take_while(|f| f.t_present_server_us <= now_us)
+            .count();
+        if due > 0 {
+            page.send(ClientMessage::FrameLog {
+                screen_seq: seq,
+                frames: frames[sent..sent + due].to_vec(),
+            })
+            .await?;
+            sent += due;
+        }
+    }
+    Ok(PlayedFlicker {
+        seq,
+        mode,
+        targets,
+        onset_us,
+        end_us,
+        frames,
     })
 }

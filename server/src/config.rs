@@ -20,6 +20,9 @@ pub struct Config {
     pub clock: ClockConfig,
     pub eeg: EegConfig,
     pub stimulus: StimulusConfig,
+    pub sim: SimSection,
+    pub recording: RecordingConfig,
+    pub lsl: LslConfig,
     pub log: LogConfig,
 }
 
@@ -105,6 +108,81 @@ impl std::fmt::Debug for RgbHex {
         let [r, g, b] = self.0;
         write!(f, "\"#{r:02x}{g:02x}{b:02x}\"")
     }
+}
+
+/// The simulated participant of `eeg.source = "sim"`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SimSection {
+    /// Seed of every random stream of the simulation (same seed, same EEG for the same intent).
+    pub seed: u64,
+    /// What the participant looks at.
+    pub look_at: LookAt,
+    /// The movement imagined.
+    pub imagine: Imagine,
+    /// Whether the jaw is clenched.
+    pub clench: bool,
+    /// SSVEP amplitude at occipital sites, µV, in 0..=100.
+    pub ssvep_uv: f64,
+}
+
+/// `sim.look_at`: `"none"`, `"target:N"` (target N of whatever flicker runs, as the participant
+/// page presents it) or `"object:ID"` (that object of the startup scene, while it flickers).
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(try_from = "String")]
+pub enum LookAt {
+    Nothing,
+    Target(usize),
+    Object(String),
+}
+
+impl TryFrom<String> for LookAt {
+    type Error = String;
+
+    fn try_from(text: String) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "{text:?} is not \"none\", \"target:N\" (e.g. \"target:0\") or \"object:ID\" (e.g. \"object:mug\")"
+            )
+        };
+        if text == "none" {
+            return Ok(Self::Nothing);
+        }
+        if let Some(n) = text.strip_prefix("target:") {
+            return n.parse().map(Self::Target).map_err(|_| bad());
+        }
+        match text.strip_prefix("object:") {
+            Some(id) if !id.is_empty() => Ok(Self::Object(id.to_owned())),
+            _ => Err(bad()),
+        }
+    }
+}
+
+/// `sim.imagine`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Imagine {
+    None,
+    LeftHand,
+    RightHand,
+    Feet,
+}
+
+/// The session's XDF file.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingConfig {
+    /// Folder of the session files (created if missing; relative: to the working directory);
+    /// empty: no recording.
+    pub dir: PathBuf,
+}
+
+/// Lab Streaming Layer output.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LslConfig {
+    /// Publish every protocol event on the LSL marker outlet `noir-events` when liblsl loads.
+    pub marker_outlet: bool,
 }
 
 /// Scene sources that can be current at startup.
@@ -266,6 +344,12 @@ impl Config {
                     "{:?} is not one of {STARTUP_SCENES:?}",
                     self.stimulus.startup_scene
                 ),
+            ));
+        }
+        if !(self.sim.ssvep_uv.is_finite() && (0.0..=100.0).contains(&self.sim.ssvep_uv)) {
+            return Err(bad(
+                "sim.ssvep_uv",
+                format!("{} is outside 0..=100 µV", self.sim.ssvep_uv),
             ));
         }
         if let Err(e) = tracing_subscriber::EnvFilter::try_new(&self.log.filter) {
@@ -460,6 +544,44 @@ mod tests {
                 && line.contains("d.toml"),
             "{line}"
         );
+    }
+
+    #[test]
+    fn sim_recording_and_lsl_sections_are_checked() {
+        let c = Config::embedded().unwrap();
+        assert_eq!(c.sim.look_at, LookAt::Target(0));
+        assert_eq!((c.sim.imagine, c.sim.clench), (Imagine::None, false));
+        assert_eq!(c.recording.dir, PathBuf::from("recordings"));
+        assert!(c.lsl.marker_outlet);
+        let ok = Config::load(
+            None,
+            env(&[
+                ("NOIR_SIM__LOOK_AT", "object:mug"),
+                ("NOIR_SIM__IMAGINE", "right_hand"),
+                ("NOIR_RECORDING__DIR", "\"\""),
+            ]),
+        )
+        .unwrap();
+        assert_eq!(ok.sim.look_at, LookAt::Object("mug".into()));
+        assert_eq!(ok.sim.imagine, Imagine::RightHand);
+        assert_eq!(ok.recording.dir, PathBuf::new());
+        let none = Config::load(None, env(&[("NOIR_SIM__LOOK_AT", "none")])).unwrap();
+        assert_eq!(none.sim.look_at, LookAt::Nothing);
+        for (var, value, key) in [
+            ("NOIR_SIM__LOOK_AT", "target:x", "`sim.look_at`"),
+            ("NOIR_SIM__LOOK_AT", "mug", "`sim.look_at`"),
+            ("NOIR_SIM__LOOK_AT", "object:", "`sim.look_at`"),
+            ("NOIR_SIM__IMAGINE", "tongue", "`sim.imagine`"),
+            ("NOIR_SIM__SSVEP_UV", "-1", "`sim.ssvep_uv`"),
+            ("NOIR_SIM__SEED", "-3", "`sim.seed`"),
+            ("NOIR_LSL__MARKER_OUTLET", "maybe", "`lsl.marker_outlet`"),
+        ] {
+            let line = Config::load(None, env(&[(var, value)]))
+                .unwrap_err()
+                .to_string();
+            assert!(line.contains(key), "{var}={value}: {line}");
+            assert!(!line.contains('\n'), "{line}");
+        }
     }
 
     #[test]

@@ -6,15 +6,15 @@
 //! out on a `broadcast`; a dashboard that lags is told how many lines it missed.
 
 use std::collections::BTreeMap;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Mutex, OnceLock};
 use std::time::Instant;
 
 use noir_protocol::clock::ClockEstimate;
-use noir_protocol::stimulus::RefreshReport;
+use noir_protocol::stimulus::{FrameRecord, RefreshReport};
 use noir_protocol::{
-    ClientId, ClientSummary, ConnectionState, FrameStats, LogLevel, RendererInfo, Role,
-    ServerMessage,
+    ClientId, ClientMessage, ClientSummary, ConnectionState, FrameStats, LogLevel, RendererInfo,
+    Role, ServerMessage,
 };
 use tokio::sync::{broadcast, mpsc, watch};
 
@@ -74,6 +74,36 @@ pub struct LogLine {
 /// Log lines a dashboard that joins late is sent first.
 pub const LOG_BACKLOG: usize = 200;
 
+/// Sees the protocol as it happens: the session recording and the simulated participant's eye
+/// hang off this (`crate::live`). Called on live paths (a connection's reader and writer, the
+/// stimulus controller, [`Hub::log`]), never under the hub's lock but possibly under the
+/// stimulus lock: an observer returns at once, never blocks, and never calls back into the
+/// hub or the stimulus controller.
+pub trait Observer: Send + Sync + std::fmt::Debug {
+    /// A frame decoded from a client, read at `t_server_us`; `client` is `None` before hello.
+    fn received(&self, client: Option<(ClientId, Role)>, t_server_us: i64, msg: &ClientMessage);
+    /// A frame written to a client: `event_json` is the text sent, stamped `t_server_us`.
+    fn sent(
+        &self,
+        client: Option<(ClientId, Role)>,
+        t_server_us: i64,
+        msg: &ServerMessage,
+        event_json: &str,
+    );
+    /// A dashboard log line.
+    fn logged(&self, line: &LogLine);
+    /// A participant page's frame log (for screen `screen_seq`), received at `t_server_us`.
+    fn frames(
+        &self,
+        client_id: ClientId,
+        screen_seq: u32,
+        frames: &[FrameRecord],
+        t_server_us: i64,
+    );
+    /// A stimulus run was requested, planned or ended: its record (`StimulusLog` run) as JSON.
+    fn run(&self, t_server_us: i64, run_json: &str);
+}
+
 #[derive(Debug)]
 struct Entry {
     summary: ClientSummary,
@@ -105,6 +135,7 @@ pub struct Hub {
     log_tx: broadcast::Sender<LogLine>,
     shutdown: watch::Sender<bool>,
     active_connections: AtomicUsize,
+    observer: OnceLock<std::sync::Arc<dyn Observer>>,
 }
 
 impl Hub {
@@ -120,7 +151,23 @@ impl Hub {
             log_tx: broadcast::Sender::new(LOG_DEPTH),
             shutdown: watch::Sender::new(false),
             active_connections: AtomicUsize::new(0),
+            observer: OnceLock::new(),
         }
+    }
+
+    /// The clock every `t_server_us` comes from (acquisition stamps EEG with it).
+    pub fn clock(&self) -> ServerClock {
+        self.clock
+    }
+
+    /// Install the one observer of this hub's protocol; `false` if one already is.
+    pub fn set_observer(&self, observer: std::sync::Arc<dyn Observer>) -> bool {
+        self.observer.set(observer).is_ok()
+    }
+
+    /// The observer, if one is installed.
+    pub fn observer(&self) -> Option<&std::sync::Arc<dyn Observer>> {
+        self.observer.get()
     }
 
     pub fn now_us(&self) -> i64 {
@@ -165,6 +212,9 @@ impl Hub {
             text,
             t_logged_us: self.now_us(),
         };
+        if let Some(observer) = self.observer.get() {
+            observer.logged(&line);
+        }
         // Under the lock, so a dashboard subscribing meanwhile gets each line exactly once.
         let mut inner = self.lock();
         if inner.log_backlog.len() == LOG_BACKLOG {

@@ -9,6 +9,7 @@ pub mod camera;
 pub mod config;
 pub mod eval;
 pub mod hub;
+pub mod live;
 pub mod perception;
 pub mod recording;
 pub mod stimulus;
@@ -34,6 +35,7 @@ use tower_http::set_header::SetResponseHeaderLayer;
 
 pub use config::{Config, ConfigError};
 pub use hub::Hub;
+pub use live::Live;
 pub use stimulus::Stimulus;
 
 /// Frames up to this size are read and then refused with an `oversized` error, keeping the
@@ -81,6 +83,8 @@ pub enum StartError {
         name: String,
         source: stimulus::SceneError,
     },
+    #[error(transparent)]
+    Session(#[from] live::SessionError),
 }
 
 /// The HTTP routes: pages, static files, the websocket, scene images, and a small status
@@ -177,6 +181,7 @@ pub struct ServerHandle {
     local_addr: SocketAddr,
     hub: Arc<Hub>,
     stimulus: Arc<Stimulus>,
+    live: Arc<Live>,
     token: String,
     serve: tokio::task::JoinHandle<std::io::Result<()>>,
 }
@@ -193,6 +198,12 @@ impl ServerHandle {
     /// Scenes, the photosensitivity gate, runs and the stimulus log.
     pub fn stimulus(&self) -> &Arc<Stimulus> {
         &self.stimulus
+    }
+
+    /// The live session: the EEG ring (`live().eeg()`), the recording (`live().recorder()`),
+    /// the simulated participant's intent.
+    pub fn live(&self) -> &Arc<Live> {
+        &self.live
     }
 
     pub fn experimenter_token(&self) -> &str {
@@ -228,6 +239,11 @@ impl ServerHandle {
         let deadline = tokio::time::Instant::now() + SHUTDOWN_GRACE;
         while self.hub.active_connections() > 0 && tokio::time::Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        // After the goodbyes, so they are in the recording; joins threads, so off the runtime.
+        let live = Arc::clone(&self.live);
+        if let Err(e) = tokio::task::spawn_blocking(move || live.shutdown()).await {
+            tracing::error!("closing the session failed: {e}");
         }
         served
     }
@@ -289,14 +305,21 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
         random_hex(8)?,
     ));
     let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
-    if config.stimulus.startup_scene == "tabletop" {
-        let scene_error = |source| StartError::Scene {
-            name: "tabletop".into(),
-            source,
-        };
-        let info = stimulus
-            .add_scene(&stimulus::Tabletop)
-            .map_err(scene_error)?;
+    let scene_error = |source| StartError::Scene {
+        name: "tabletop".into(),
+        source,
+    };
+    let startup_scene = match config.stimulus.startup_scene.as_str() {
+        "tabletop" => Some(
+            stimulus
+                .add_scene(&stimulus::Tabletop)
+                .map_err(scene_error)?,
+        ),
+        _ => None,
+    };
+    // Before anything is logged or sent, so the recording has all of it.
+    let live = Live::start(config, &hub, startup_scene.as_ref())?;
+    if let Some(info) = &startup_scene {
         stimulus
             .set_current_scene(info.scene_id)
             .map_err(scene_error)?;
@@ -326,6 +349,7 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
         local_addr,
         hub,
         stimulus,
+        live,
         token,
         serve,
     })

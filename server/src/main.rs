@@ -590,6 +590,10 @@ async fn serve(config: Config) -> anyhow::Result<()> {
     println!("  participant page:  {}", handle.participant_url());
     println!("  experimenter page: {}", handle.experimenter_url());
     println!("  experimenter token: {}", handle.experimenter_token());
+    match handle.live().recorder().path() {
+        Some(path) => println!("  recording:          {}", path.display()),
+        None => println!("  recording:          off (recording.dir is empty)"),
+    }
     println!("Press Ctrl-C to stop.");
     stop.wait().await;
     tracing::info!("shutting down");

@@ -170,6 +170,9 @@ impl Conn {
                 return Flow::Continue;
             }
         };
+        if let Some(observer) = self.hub.observer() {
+            observer.received(self.joined, t_rx_us, &msg);
+        }
         match (self.joined, msg) {
             (
                 None,
@@ -421,12 +424,14 @@ where
     let mut last_dashboard = Instant::now();
     let mut tick = tokio::time::interval(DASHBOARD_MAX_INTERVAL);
     tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    // Who this connection is, from the welcome it sends (for the observer).
+    let mut who: Option<(ClientId, Role)> = None;
     loop {
         let msg = tokio::select! {
             biased;
             () = stopping(&mut shutdown) => {
                 let bye = ServerMessage::Goodbye { reason: "server shutting down".into() };
-                let _ = send(&hub, &mut sink, bye).await;
+                let _ = send(&hub, &mut sink, bye, who).await;
                 let _ = close(&mut sink, CLOSE_GOING_AWAY, "server shutting down").await;
                 return;
             }
@@ -443,7 +448,7 @@ where
                     dashboard_due = Some(Instant::now());
                     for line in backlog {
                         let msg = ServerMessage::Log { level: line.level, text: line.text, t_logged_us: line.t_logged_us };
-                        if send(&hub, &mut sink, msg).await.is_err() {
+                        if send(&hub, &mut sink, msg, who).await.is_err() {
                             return;
                         }
                     }
@@ -482,15 +487,26 @@ where
                 continue;
             }
         };
-        if let Err(e) = send(&hub, &mut sink, msg).await {
+        if let ServerMessage::Welcome {
+            client_id, role, ..
+        } = &msg
+        {
+            who = Some((*client_id, *role));
+        }
+        if let Err(e) = send(&hub, &mut sink, msg, who).await {
             tracing::debug!("websocket write ended: {e}");
             return;
         }
     }
 }
 
-/// Stamp with the server clock at the moment of sending, encode, send.
-async fn send<S>(hub: &Hub, sink: &mut S, mut msg: ServerMessage) -> Result<(), String>
+/// Stamp with the server clock at the moment of sending, encode, send; then show the observer.
+async fn send<S>(
+    hub: &Hub,
+    sink: &mut S,
+    mut msg: ServerMessage,
+    who: Option<(ClientId, Role)>,
+) -> Result<(), String>
 where
     S: Sink<Message> + Unpin,
     S::Error: Display,
@@ -499,11 +515,16 @@ where
     if let ServerMessage::ClockPong { t_server_tx_us, .. } = &mut msg {
         *t_server_tx_us = t_server_us;
     }
-    let text = serde_json::to_string(&ServerEvent::new(t_server_us, msg))
-        .map_err(|e| format!("encoding failed: {e}"))?;
+    let event = ServerEvent::new(t_server_us, msg);
+    let text = serde_json::to_string(&event).map_err(|e| format!("encoding failed: {e}"))?;
+    let observed = hub.observer().map(|o| (o, text.clone()));
     sink.send(Message::Text(text.into()))
         .await
-        .map_err(|e| e.to_string())
+        .map_err(|e| e.to_string())?;
+    if let Some((observer, text)) = observed {
+        observer.sent(who, t_server_us, &event.msg, &text);
+    }
+    Ok(())
 }
 
 async fn close<S>(sink: &mut S, code: u16, reason: &str) -> Result<(), String>

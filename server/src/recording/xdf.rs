@@ -832,6 +832,12 @@ fn stream_footer_xml(s: &StreamStats) -> String {
     xml
 }
 
+/// `YYYYMMDDTHHMMSSZ` (ISO 8601 basic format, UTC): for file names, which cannot hold `:`
+/// everywhere.
+pub fn utc_basic(t: SystemTime) -> String {
+    utc_datetime(t).replace(['-', ':'], "")
+}
+
 /// `YYYY-MM-DDTHH:MM:SSZ` for the file header (UTC, no dependency for one timestamp).
 fn utc_datetime(t: SystemTime) -> String {
     let secs = t

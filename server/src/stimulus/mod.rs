@@ -317,6 +317,20 @@ impl Stimulus {
         (seq, n_participants)
     }
 
+    /// Show the observer (the session recording) run `run_id`'s record as it now stands.
+    fn observe_run(&self, inner: &Inner, run_id: u64) {
+        let Some(observer) = self.hub.observer() else {
+            return;
+        };
+        if let Some(json) = inner
+            .log
+            .run(run_id)
+            .and_then(|r| serde_json::to_string(r).ok())
+        {
+            observer.run(self.hub.now_us(), &json);
+        }
+    }
+
     fn refuse(&self, who: &str, what: &str, why: impl Display) {
         self.hub
             .log(LogLevel::Warn, format!("{who}: {what} refused: {why}"));
@@ -431,6 +445,7 @@ impl Stimulus {
             flicker: None,
             outcome: RunOutcome::Running,
         });
+        self.observe_run(inner, run_id);
         (run_id, cancel_rx)
     }
 
@@ -483,6 +498,7 @@ impl Stimulus {
             run.steps = records;
             run.windows = windows;
         }
+        self.observe_run(&inner, run_id);
         drop(inner);
         let end_us = start_us + sequence.total_us;
         self.hub.log(
@@ -569,6 +585,7 @@ impl Stimulus {
         if let Some(run) = inner.log.run_mut(run_id) {
             run.outcome = outcome;
         }
+        self.observe_run(&inner, run_id);
         true
     }
 
@@ -595,6 +612,7 @@ impl Stimulus {
                     at_server_us: now_us,
                 };
             }
+            self.observe_run(&inner, r.run_id);
         }
         inner.cursor = None;
         let screen = Screen::Stopped {
@@ -909,6 +927,7 @@ impl Stimulus {
                 end_server_us: end_us,
             });
         }
+        self.observe_run(&inner, run_id);
         drop(inner);
         self.hub.log(
             LogLevel::Info,
@@ -1097,6 +1116,9 @@ impl Stimulus {
 
     /// A page's batch of presented frames: kept (bounded) and counted per screen.
     pub fn on_frame_log(&self, client_id: ClientId, screen_seq: u32, frames: Vec<FrameRecord>) {
+        if let Some(observer) = self.hub.observer() {
+            observer.frames(client_id, screen_seq, &frames, self.hub.now_us());
+        }
         self.lock().log.add_frames(client_id, screen_seq, frames);
     }
 
