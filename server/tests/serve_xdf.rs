@@ -118,6 +118,12 @@ async fn a_killed_server_leaves_its_session_readable_to_the_last_second() {
             expected,
             "{what}: samples over [{first}, {last}] s"
         );
+        eprintln!(
+            "{what}: {} EEG samples over [{first:.3}, {last:.3}] s, the last {:.0} ms before the \
+             kill",
+            timestamps.len(),
+            (killed_at_s - last) * 1e3
+        );
         // ...up to the last second before the kill (1 s of flushing, 0.4 s the simulator waits
         // for the frame log, 0.1 s chunks).
         assert!(
