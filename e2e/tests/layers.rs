@@ -16,7 +16,13 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-frontend", &["noir-protocol", "noir-stimulus"]),
     (
         "noir-server",
-        &["noir-protocol", "noir-decode", "noir-stimulus", "noir-bddl"],
+        &[
+            "noir-protocol",
+            "noir-decode",
+            "noir-stimulus",
+            "noir-bddl",
+            "noir-robot",
+        ],
     ),
     (
         "noir-e2e",

@@ -7,6 +7,7 @@
 //! into that list, so the camera knows nothing of physics.
 
 pub mod mesh;
+pub mod robot_view;
 
 use std::collections::HashMap;
 use std::sync::Arc;

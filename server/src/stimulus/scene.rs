@@ -62,6 +62,8 @@ pub enum SceneError {
     Png { source: png::EncodingError },
     #[error("no scene {scene_id} on this server")]
     Unknown { scene_id: u64 },
+    #[error("the {source_name} could not capture a scene: {reason}")]
+    Capture { source_name: String, reason: String },
 }
 
 /// A stored scene: what the page is told, and the image it fetches.

@@ -18,6 +18,21 @@ use crate::skills::{
 };
 use crate::triggers::{self, ObjectCondition, TriggerGripper, TriggerObject};
 
+/// One convex collision hull of a robot link (see [`FrankaSim::link_hulls`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkHull {
+    /// URDF link name.
+    pub link: String,
+    /// Which of the link's hulls.
+    pub index: usize,
+    /// The hull's world pose.
+    pub pose: Pose,
+    /// Vertices in the hull's frame, m.
+    pub vertices_m: Vec<[f32; 3]>,
+    /// Triangles as indices into `vertices_m`.
+    pub triangles: Vec<[u32; 3]>,
+}
+
 /// Settings of the Franka simulator and its skills.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrankaConfig {
@@ -348,6 +363,36 @@ impl FrankaSim {
                 ))
             })
             .collect()
+    }
+
+    /// The robot's collision hulls in the world, for a renderer: per hull its link, its world
+    /// pose and its triangles in its own frame. The hulls are what the physics collides, so
+    /// what the camera shows is what can touch the objects.
+    pub fn link_hulls(&self) -> Vec<LinkHull> {
+        let physics = &self.world.physics;
+        let mut hulls = Vec::new();
+        for (link, h) in &self.world.arm.link_bodies {
+            let Some(rb) = physics.bodies.get(*h) else {
+                continue;
+            };
+            for (index, ch) in rb.colliders().iter().enumerate() {
+                let Some(collider) = physics.colliders.get(*ch) else {
+                    continue;
+                };
+                let Some(poly) = collider.shape().as_convex_polyhedron() else {
+                    continue;
+                };
+                let (points, triangles) = poly.to_trimesh();
+                hulls.push(LinkHull {
+                    link: link.clone(),
+                    index,
+                    pose: pose_from_iso(&crate::sim::world::iso_from_rapier(collider.position())),
+                    vertices_m: points.iter().map(|p| [p.x, p.y, p.z]).collect(),
+                    triangles,
+                });
+            }
+        }
+        hulls
     }
 
     /// One fixed step: the executor sets motor targets, physics advances, geometry triggers.

@@ -4,6 +4,6 @@ pub mod franka;
 pub mod panda;
 pub(crate) mod world;
 
-pub use franka::{FrankaConfig, FrankaSim};
+pub use franka::{FrankaConfig, FrankaSim, LinkHull};
 pub use panda::ArmDescription;
 pub use world::PhysicsConfig;

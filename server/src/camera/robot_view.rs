@@ -1,0 +1,289 @@
+//! What the simulator camera sees of the Franka simulator: the table, every object (a patch such
+//! as a stain drawn flat on its surface), and the arm's collision hulls, each selectable object
+//! with its own mask id. [`SimCamera`] is the [`SceneSource`] the participant page's scenes come
+//! from when the robot is simulated.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use noir_robot::scene::{ObjectState, Role, TableSpec};
+use noir_robot::{FrankaSim, Pose};
+
+use super::mesh::TriMesh;
+use super::{Camera, CameraError, CameraScene, Item, Shape, View};
+use crate::stimulus::scene::{RawScene, SceneError, SceneSource};
+
+/// Colour of the table top and of the arm.
+const TABLE_RGB: [f32; 3] = [0.62, 0.47, 0.32];
+const ARM_RGB: [f32; 3] = [0.86, 0.87, 0.9];
+/// Thickness the table top is drawn with, m (its top is z = 0).
+const TABLE_THICKNESS_M: f32 = 0.04;
+
+/// The camera's view of the Franka workspace: from the participant's side of the table, looking
+/// at the reachable area in front of the robot.
+pub fn franka_view() -> View {
+    View {
+        eye_m: [1.1, 0.0, 0.8],
+        target_m: [0.4, 0.0, 0.02],
+        up: [0.0, 0.0, 1.0],
+        fov_y_rad: 50f32.to_radians(),
+        near_m: 0.05,
+        far_m: 10.0,
+    }
+}
+
+/// Triangle meshes of the arm's hulls, made once per hull.
+#[derive(Debug, Default)]
+pub struct HullMeshes {
+    meshes: HashMap<String, Arc<TriMesh>>,
+}
+
+impl HullMeshes {
+    fn get(&mut self, key: &str, vertices: &[[f32; 3]], triangles: &[[u32; 3]]) -> Arc<TriMesh> {
+        if let Some(m) = self.meshes.get(key) {
+            return Arc::clone(m);
+        }
+        let mesh = Arc::new(flat_shaded(vertices, triangles));
+        self.meshes.insert(key.to_owned(), Arc::clone(&mesh));
+        mesh
+    }
+}
+
+/// One normal per triangle (the hulls are faceted; smooth normals would blur their edges).
+fn flat_shaded(vertices: &[[f32; 3]], triangles: &[[u32; 3]]) -> TriMesh {
+    let mut out = Vec::with_capacity(triangles.len() * 18);
+    for t in triangles {
+        let (Some(a), Some(b), Some(c)) = (
+            vertices.get(t[0] as usize),
+            vertices.get(t[1] as usize),
+            vertices.get(t[2] as usize),
+        ) else {
+            continue;
+        };
+        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        if len <= 0.0 || !len.is_finite() {
+            continue;
+        }
+        let n = [n[0] / len, n[1] / len, n[2] / len];
+        for p in [a, b, c] {
+            out.extend_from_slice(p);
+            out.extend_from_slice(&n);
+        }
+    }
+    TriMesh { vertices: out }
+}
+
+/// A stable colour per label: the participant should see a mug as the same mug every frame.
+fn label_rgb(label: &str) -> [f32; 3] {
+    // FNV-1a over the label, then three hues' worth of bits.
+    let mut h: u32 = 0x811c_9dc5;
+    for b in label.bytes() {
+        h = (h ^ u32::from(b)).wrapping_mul(0x0100_0193);
+    }
+    let c = |shift: u32| 0.2 + 0.65 * ((h >> shift) & 0xff) as f32 / 255.0;
+    [c(0), c(8), c(16)]
+}
+
+fn f32x3(v: [f64; 3]) -> [f32; 3] {
+    v.map(|x| x as f32)
+}
+
+fn f32x4(v: [f64; 4]) -> [f32; 4] {
+    v.map(|x| x as f32)
+}
+
+fn object_item(object: &ObjectState, mask_id: u32) -> Item {
+    use noir_robot::scene::Shape as S;
+    let Pose {
+        position_m,
+        orientation_xyzw,
+    } = object.pose;
+    let shape = match object.shape {
+        // A patch has no collider and lies on a surface: draw it 2 mm thick, just above.
+        S::Box { size_m } if object.role.is_patch() => Shape::Box {
+            half_extents_m: [size_m[0] as f32 / 2.0, size_m[1] as f32 / 2.0, 0.001],
+        },
+        S::Box { size_m } => Shape::Box {
+            half_extents_m: f32x3(size_m).map(|s| s / 2.0),
+        },
+        S::Cylinder { radius_m, height_m } => Shape::Cylinder {
+            radius_m: radius_m as f32,
+            half_height_m: height_m as f32 / 2.0,
+        },
+        S::Sphere { radius_m } => Shape::Sphere {
+            radius_m: radius_m as f32,
+        },
+    };
+    let mut color_rgb = label_rgb(&object.label);
+    if let Role::Stain = object.role {
+        // A stain fades as it is wiped: dark where it remains, the table's colour where not.
+        let left = object
+            .condition
+            .stain_remaining
+            .unwrap_or(1.0)
+            .clamp(0.0, 1.0) as f32;
+        color_rgb = std::array::from_fn(|i| TABLE_RGB[i] + (0.15 - TABLE_RGB[i]) * left);
+    }
+    let mut translation_m = f32x3(position_m);
+    if object.role.is_patch() {
+        translation_m[2] += 0.001;
+    }
+    Item {
+        shape,
+        translation_m,
+        rotation_xyzw: f32x4(orientation_xyzw),
+        color_rgb,
+        mask_id,
+    }
+}
+
+/// The scene the camera renders for `sim`, and the selectable objects' (mask id, object id,
+/// label): every object but surface patches, in the simulator's order, from mask id 1.
+pub fn franka_scene(
+    sim: &FrankaSim,
+    table: &TableSpec,
+    hulls: &mut HullMeshes,
+) -> (CameraScene, Vec<(u32, String, String)>) {
+    let [x0, y0] = table.min_m.map(|v| v as f32);
+    let [x1, y1] = table.max_m.map(|v| v as f32);
+    let mut items = vec![Item {
+        shape: Shape::Box {
+            half_extents_m: [(x1 - x0) / 2.0, (y1 - y0) / 2.0, TABLE_THICKNESS_M / 2.0],
+        },
+        translation_m: [(x0 + x1) / 2.0, (y0 + y1) / 2.0, -TABLE_THICKNESS_M / 2.0],
+        rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        color_rgb: TABLE_RGB,
+        mask_id: 0,
+    }];
+    let mut selectable = Vec::new();
+    for object in sim.objects() {
+        let mask_id = if object.role.is_patch() {
+            0
+        } else {
+            let id = selectable.len() as u32 + 1;
+            selectable.push((id, object.id.clone(), object.label.clone()));
+            id
+        };
+        items.push(object_item(&object, mask_id));
+    }
+    for hull in sim.link_hulls() {
+        let key = format!("panda:{}:{}", hull.link, hull.index);
+        let mesh = hulls.get(&key, &hull.vertices_m, &hull.triangles);
+        items.push(Item {
+            shape: Shape::Mesh {
+                key,
+                mesh,
+                scale: [1.0; 3],
+            },
+            translation_m: f32x3(hull.pose.position_m),
+            rotation_xyzw: f32x4(hull.pose.orientation_xyzw),
+            color_rgb: ARM_RGB,
+            mask_id: 0,
+        });
+    }
+    let scene = CameraScene {
+        view: franka_view(),
+        light_dir: [-0.4, 0.3, -1.0],
+        ambient: 0.35,
+        background_rgb: [0.16, 0.17, 0.19],
+        items,
+    };
+    (scene, selectable)
+}
+
+/// Render `sim` as a participant-page scene.
+pub fn capture_franka(
+    camera: &mut Camera,
+    sim: &FrankaSim,
+    table: &TableSpec,
+    hulls: &mut HullMeshes,
+) -> Result<RawScene, CameraError> {
+    let (scene, selectable) = franka_scene(sim, table, hulls);
+    Ok(camera.render(&scene)?.to_raw_scene(&selectable))
+}
+
+/// The simulator's camera as a [`SceneSource`]: each capture renders the simulator as it is.
+#[derive(Debug)]
+pub struct SimCamera {
+    inner: Mutex<SimCameraInner>,
+}
+
+#[derive(Debug)]
+struct SimCameraInner {
+    camera: Camera,
+    hulls: HullMeshes,
+    sim: Arc<Mutex<FrankaSim>>,
+    table: TableSpec,
+}
+
+impl SimCamera {
+    /// A camera on `sim` (shared with whoever runs its skills).
+    pub fn new(camera: Camera, sim: Arc<Mutex<FrankaSim>>, table: TableSpec) -> Self {
+        Self {
+            inner: Mutex::new(SimCameraInner {
+                camera,
+                hulls: HullMeshes::default(),
+                sim,
+                table,
+            }),
+        }
+    }
+}
+
+impl SceneSource for SimCamera {
+    fn name(&self) -> &str {
+        "sim camera"
+    }
+
+    fn capture(&self) -> Result<RawScene, SceneError> {
+        let mut inner = self.inner.lock().map_err(|_| SceneError::Capture {
+            source_name: "sim camera".into(),
+            reason: "a previous capture panicked".into(),
+        })?;
+        let SimCameraInner {
+            camera,
+            hulls,
+            sim,
+            table,
+        } = &mut *inner;
+        let sim = sim.lock().map_err(|_| SceneError::Capture {
+            source_name: "sim camera".into(),
+            reason: "the simulator's lock is poisoned".into(),
+        })?;
+        capture_franka(camera, &sim, table, hulls).map_err(|e| SceneError::Capture {
+            source_name: "sim camera".into(),
+            reason: e.to_string(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flat_shading_gives_unit_normals_and_drops_degenerate_triangles() {
+        let v = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [2.0, 0.0, 0.0],
+        ];
+        let m = flat_shaded(&v, &[[0, 1, 2], [0, 1, 3], [0, 1, 9]]);
+        assert_eq!(
+            m.n_vertices(),
+            3,
+            "the collinear and the out-of-range triangles go"
+        );
+        assert_eq!(&m.vertices[3..6], &[0.0, 0.0, 1.0]);
+        assert_eq!(label_rgb("mug"), label_rgb("mug"));
+        assert_ne!(label_rgb("mug"), label_rgb("sponge"));
+    }
+}
