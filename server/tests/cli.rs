@@ -15,6 +15,9 @@ fn noir() -> Command {
             c.env_remove(k);
         }
     }
+    // `noir serve` records every run; these tests check serving, not recording, and must not
+    // leave files in the repository.
+    c.env("NOIR_RECORDING__DIR", "");
     c
 }
 
