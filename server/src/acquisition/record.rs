@@ -202,7 +202,7 @@ pub fn open_source(
             .unwrap_or_default()
             .to_ascii_lowercase();
         return match ext.as_str() {
-            "edf" => Ok(Box::new(Replay::from_edf(
+            "edf" | "bdf" => Ok(Box::new(Replay::from_edf(
                 &crate::recording::edf::read(path)?,
                 0.1,
                 0,
@@ -216,7 +216,9 @@ pub fn open_source(
             )?)),
             _ => Err(OpenError::Spec {
                 spec: spec.to_owned(),
-                problem: format!("cannot replay .{ext} files (EDF+ .edf and trial .npz can be)"),
+                problem: format!(
+                    "cannot replay .{ext} files (EDF+ .edf, BDF+ .bdf and trial .npz can be)"
+                ),
             }),
         };
     }

@@ -635,7 +635,7 @@ fn open_file(path: &Path, t0_us: i64) -> Result<Box<dyn Source>, String> {
         .unwrap_or_default()
         .to_ascii_lowercase();
     let replay = match ext.as_str() {
-        "edf" => {
+        "edf" | "bdf" => {
             let rec = crate::recording::edf::read(path).map_err(|e| e.to_string())?;
             Replay::from_edf(&rec, 0.1, t0_us, Pace::RealTime)
         }
@@ -645,7 +645,7 @@ fn open_file(path: &Path, t0_us: i64) -> Result<Box<dyn Source>, String> {
         }
         _ => {
             return Err(format!(
-                "cannot replay .{ext} files (EDF+ .edf and trial .npz can be)"
+                "cannot replay .{ext} files (EDF+ .edf, BDF+ .bdf and trial .npz can be)"
             ));
         }
     };

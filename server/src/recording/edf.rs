@@ -1,4 +1,4 @@
-//! EDF and EDF+ (continuous) reader.
+//! EDF and EDF+ (continuous) reader, and BDF / BDF+ (BioSemi's 24-bit variant).
 //!
 //! Hand-written on purpose: the Rust EDF crates we found are either unmaintained (`edf-reader`,
 //! last released 2019 on futures 0.1) or self-described as early and unstable (`edf-rs` 0.1), and
@@ -7,7 +7,9 @@
 //! `samples_per_record` in turn, scaled to physical units by the signal's physical and digital
 //! min/max. Every header field is checked; an error names the file, the field and its bytes.
 //! EDF+ annotation signals are kept out of the samples; their time-stamped annotation lists
-//! (TALs) are decoded into [`EdfAnnotation`]s, minus each record's time-keeping entry.
+//! (TALs) are decoded into [`EdfAnnotation`]s, minus each record's time-keeping entry. A BDF
+//! file differs only in its version field (byte 0xFF then `BIOSEMI`), 3-byte samples, and its
+//! annotation signal's label (`BDF Annotations`).
 
 use std::path::{Path, PathBuf};
 
@@ -56,10 +58,36 @@ pub struct EdfSignal {
     pub samples: Vec<f64>,
 }
 
+/// EDF (16-bit samples) or BDF (24-bit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EdfFormat {
+    Edf,
+    Bdf,
+}
+
+impl EdfFormat {
+    /// Bytes per stored sample.
+    pub fn sample_bytes(self) -> usize {
+        match self {
+            EdfFormat::Edf => 2,
+            EdfFormat::Bdf => 3,
+        }
+    }
+
+    /// The digital range a sample can hold.
+    fn digital_range(self) -> (i64, i64) {
+        match self {
+            EdfFormat::Edf => (i64::from(i16::MIN), i64::from(i16::MAX)),
+            EdfFormat::Bdf => (-(1 << 23), (1 << 23) - 1),
+        }
+    }
+}
+
 impl EdfSignal {
-    /// EDF+ `"EDF Annotations"` signal (time-stamped annotation lists, not samples).
+    /// EDF+ `"EDF Annotations"` (BDF+ `"BDF Annotations"`) signal: time-stamped annotation
+    /// lists, not samples.
     pub fn is_annotation(&self) -> bool {
-        self.label == "EDF Annotations"
+        self.label == "EDF Annotations" || self.label == "BDF Annotations"
     }
 
     /// Factor from the physical dimension to volts, for the voltage units EDF files use.
@@ -87,6 +115,7 @@ pub struct EdfAnnotation {
 #[derive(Debug, Clone, PartialEq)]
 pub struct EdfRecording {
     pub path: PathBuf,
+    pub format: EdfFormat,
     /// `"EDF+C"` for EDF+ continuous, empty for plain EDF.
     pub reserved: String,
     pub patient: String,
@@ -187,22 +216,34 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<EdfRecording, EdfError> {
         )));
     }
     let f = Fields { path, bytes };
-    let version = f.text("version", 0, 8)?;
-    if version != "0" {
-        return Err(f.err("version", 0, 8, "EDF files have version \"0\""));
-    }
+    let format = if bytes[0] == 0xFF && &bytes[1..8] == b"BIOSEMI" {
+        EdfFormat::Bdf
+    } else {
+        let version = f.text("version", 0, 8)?;
+        if version != "0" {
+            return Err(f.err(
+                "version",
+                0,
+                8,
+                "EDF files have version \"0\", BDF files byte 255 then \"BIOSEMI\"",
+            ));
+        }
+        EdfFormat::Edf
+    };
+    let sample_bytes = format.sample_bytes();
+    let (digital_lo, digital_hi) = format.digital_range();
     let patient = f.free_text(8, 80);
     let recording = f.free_text(88, 80);
     let start_date = f.text("start date", 168, 8)?;
     let start_time = f.text("start time", 176, 8)?;
     let header_bytes = f.int("number of header bytes", 184, 8)?;
     let reserved = f.text("reserved", 192, 44)?;
-    if reserved.starts_with("EDF+D") {
+    if reserved.starts_with("EDF+D") || reserved.starts_with("BDF+D") {
         return Err(f.err(
             "reserved",
             192,
             44,
-            "EDF+D (discontinuous records) is not supported; only EDF and EDF+C",
+            "EDF+D / BDF+D (discontinuous records) is not supported; only continuous files",
         ));
     }
     let n_records = f.int("number of data records", 236, 8)?;
@@ -280,18 +321,19 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<EdfRecording, EdfError> {
         let physical_max = float(4)?;
         let (digital_min, digital_max) = (int(5)?, int(6)?);
         let spr = int(8)?;
-        let in_i16 = |v: i64| (i64::from(i16::MIN)..=i64::from(i16::MAX)).contains(&v);
-        if !in_i16(digital_min) {
+        let bits = 8 * sample_bytes;
+        let in_range = |v: i64| (digital_lo..=digital_hi).contains(&v);
+        if !in_range(digital_min) {
             let (name, start, len) = pos(5);
-            return Err(f.err(&name, start, len, "EDF samples are 16-bit"));
+            return Err(f.err(&name, start, len, format!("samples are {bits}-bit")));
         }
-        if !in_i16(digital_max) || digital_max <= digital_min {
+        if !in_range(digital_max) || digital_max <= digital_min {
             let (name, start, len) = pos(6);
             return Err(f.err(
                 &name,
                 start,
                 len,
-                format!("must be 16-bit and above the digital minimum {digital_min}"),
+                format!("must be {bits}-bit and above the digital minimum {digital_min}"),
             ));
         }
         if physical_max == physical_min {
@@ -311,7 +353,7 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<EdfRecording, EdfError> {
             physical_dimension: text(2)?,
             physical_min,
             physical_max,
-            // Range-checked to 16 bits above.
+            // Range-checked to 16 or 24 bits above.
             digital_min: digital_min as i32,
             digital_max: digital_max as i32,
             prefiltering: free_text(7),
@@ -320,7 +362,10 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<EdfRecording, EdfError> {
         });
     }
 
-    let record_bytes: usize = signals.iter().map(|s| 2 * s.samples_per_record).sum();
+    let record_bytes: usize = signals
+        .iter()
+        .map(|s| sample_bytes * s.samples_per_record)
+        .sum();
     let data_bytes = bytes.len() - want_header;
     let n_records = if n_records == -1 {
         // "-1" means unknown (still recording); take what the file holds.
@@ -350,20 +395,31 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<EdfRecording, EdfError> {
     for (r, record) in data.chunks_exact(record_bytes).enumerate() {
         let mut at = 0;
         for s in signals.iter_mut() {
-            let n = 2 * s.samples_per_record;
+            let n = sample_bytes * s.samples_per_record;
             if s.is_annotation() {
-                annotations.extend(tals(&record[at..at + n]).map_err(|detail| {
-                    layout(format!("data record {r}, EDF Annotations: {detail}"))
-                })?);
+                annotations.extend(
+                    tals(&record[at..at + n]).map_err(|detail| {
+                        layout(format!("data record {r}, {}: {detail}", s.label))
+                    })?,
+                );
             } else {
                 let gain =
                     (s.physical_max - s.physical_min) / f64::from(s.digital_max - s.digital_min);
                 let (dmin, pmin) = (f64::from(s.digital_min), s.physical_min);
-                s.samples.extend(
-                    record[at..at + n].chunks_exact(2).map(|b| {
-                        pmin + (f64::from(i16::from_le_bytes([b[0], b[1]])) - dmin) * gain
-                    }),
-                );
+                let scale = |digital: i32| pmin + (f64::from(digital) - dmin) * gain;
+                match format {
+                    EdfFormat::Edf => s.samples.extend(
+                        record[at..at + n]
+                            .chunks_exact(2)
+                            .map(|b| scale(i32::from(i16::from_le_bytes([b[0], b[1]])))),
+                    ),
+                    // 24-bit little-endian two's complement: sign-extend from bit 23.
+                    EdfFormat::Bdf => s.samples.extend(
+                        record[at..at + n]
+                            .chunks_exact(3)
+                            .map(|b| scale(i32::from_le_bytes([0, b[0], b[1], b[2]]) >> 8)),
+                    ),
+                }
             }
             at += n;
         }
@@ -371,6 +427,7 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<EdfRecording, EdfError> {
 
     Ok(EdfRecording {
         path: path.to_owned(),
+        format,
         reserved,
         patient,
         recording,
@@ -551,5 +608,98 @@ mod tests {
             "{e}"
         );
         assert!(parse(Path::new("s.edf"), &good[..100]).is_err());
+    }
+
+    /// A 2-signal BDF+C file: "EEG Cz" (2 samples per record, ±1000 uV over the full 24-bit
+    /// range) and a "BDF Annotations" signal of 8 three-byte slots (24 bytes per record).
+    fn tiny_bdf(cz: &[[i32; 2]], tals: &[&[u8]]) -> Vec<u8> {
+        let mut h = vec![0xFFu8];
+        h.extend(b"BIOSEMI");
+        for (t, w) in [
+            ("X X X X", 80),
+            ("Startdate X X X X", 80),
+            ("01.01.20", 8),
+            ("10.00.00", 8),
+            ("768", 8),
+            ("BDF+C", 44),
+        ] {
+            h.extend(field(t, w));
+        }
+        h.extend(field(&cz.len().to_string(), 8));
+        h.extend(field("1", 8));
+        h.extend(field("2", 4));
+        for pair in [
+            ("EEG Cz", "BDF Annotations", 16),
+            ("AgAgCl", "", 80),
+            ("uV", "", 8),
+            ("-1000", "-1", 8),
+            ("1000", "1", 8),
+            ("-8388608", "-8388608", 8),
+            ("8388607", "8388607", 8),
+            ("", "", 80),
+            ("2", "8", 8),
+            ("", "", 32),
+        ] {
+            h.extend(field(pair.0, pair.2));
+            h.extend(field(pair.1, pair.2));
+        }
+        for (r, samples) in cz.iter().enumerate() {
+            for v in samples {
+                h.extend(&v.to_le_bytes()[..3]);
+            }
+            let mut tal = tals[r].to_vec();
+            tal.resize(24, 0);
+            h.extend(tal);
+        }
+        h
+    }
+
+    #[test]
+    fn bdf_reads_24_bit_samples_and_its_annotations() {
+        let bytes = tiny_bdf(
+            &[[-8_388_608, 8_388_607], [-2, 4_194_304]],
+            &[b"+0\x14\x14\x00+0.5\x14go\x14\x00", b"+1\x14\x14\x00"],
+        );
+        let rec = parse(Path::new("t.bdf"), &bytes).unwrap();
+        assert_eq!(rec.format, EdfFormat::Bdf);
+        assert_eq!(rec.reserved, "BDF+C");
+        let cz = &rec.signals[0];
+        let gain = 2000.0 / 16_777_215.0;
+        let want = [
+            -1000.0,
+            1000.0,
+            -1000.0 + (8_388_606.0) * gain,
+            -1000.0 + (4_194_304.0 + 8_388_608.0) * gain,
+        ];
+        for (got, want) in cz.samples.iter().zip(want) {
+            assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+        }
+        assert!(
+            cz.samples[2] < 0.0,
+            "a negative 24-bit sample is sign-extended"
+        );
+        assert!(rec.signals[1].is_annotation() && rec.signals[1].samples.is_empty());
+        assert_eq!(rec.annotations.len(), 1);
+        assert_eq!(rec.annotations[0].text, "go");
+        assert!((rec.annotations[0].onset_s - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bdf_refuses_what_it_cannot_hold() {
+        // A digital maximum beyond 24 bits names the field and the bit depth.
+        let mut b = tiny_bdf(&[[0, 0]], &[b"+0\x14\x14\x00"]);
+        let at = 256 + 2 * (16 + 80 + 8 + 8 + 8 + 8);
+        b[at..at + 8].copy_from_slice(b"9999999 ");
+        let e = parse(Path::new("t.bdf"), &b).unwrap_err().to_string();
+        assert!(
+            e.contains("signal 0 digital maximum") && e.contains("24-bit"),
+            "{e}"
+        );
+        // A record cut short is a truncation, not garbage samples.
+        let b = tiny_bdf(&[[0, 0], [1, 1]], &[b"+0\x14\x14\x00", b"+1\x14\x14\x00"]);
+        let e = parse(Path::new("t.bdf"), &b[..b.len() - 5])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("truncated"), "{e}");
     }
 }
