@@ -160,6 +160,24 @@ async fn the_simulated_eeg_follows_the_flicker_the_page_presented() {
         })
         .await
         .unwrap();
+        // The server decodes every completed flicker itself and says so on the dashboard.
+        let decoded = exp
+            .recv_until_within(
+                Duration::from_secs(5),
+                |m| matches!(m, ServerMessage::Log { text, .. } if text.starts_with("SSVEP")),
+            )
+            .await
+            .unwrap();
+        let ServerMessage::Log { level, text, .. } = decoded.msg else {
+            unreachable!()
+        };
+        eprintln!("dashboard: {text}");
+        assert_eq!(level, LogLevel::Info, "{text}");
+        assert!(
+            text.contains(&format!("target {want} ("))
+                && text.find(&format!("target {want} (")) < text.find("first"),
+            "the server's own decoder ranked another target first: {text}"
+        );
     }
     // The stream was healthy throughout: no gap, jump or NaN.
     let events = live.eeg().events_since(0);

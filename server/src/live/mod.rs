@@ -10,6 +10,7 @@
 
 pub mod eeg;
 pub mod recorder;
+pub mod ssvep;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -176,6 +177,10 @@ impl Live {
         let observer = SessionObserver {
             recorder: Arc::clone(&recorder),
             feed: Arc::clone(&feed),
+            eeg: Arc::clone(&eeg),
+            hub: Arc::downgrade(hub),
+            ssvep_channels: config.eeg.ssvep_channels.clone(),
+            line_hz: config.eeg.line_hz,
         };
         if !hub.set_observer(Arc::new(observer)) {
             tracing::warn!("the hub already had an observer; this session records nothing");
@@ -284,6 +289,11 @@ fn open_outlet(hub: &Arc<Hub>) -> Option<recorder::Outlet> {
 struct SessionObserver {
     recorder: Arc<Recorder>,
     feed: Arc<FrameFeed>,
+    /// For decoding each completed flicker ([`ssvep`]).
+    eeg: Arc<EegStream>,
+    hub: std::sync::Weak<Hub>,
+    ssvep_channels: Vec<String>,
+    line_hz: f64,
 }
 
 fn role_name(role: Role) -> &'static str {
@@ -386,5 +396,16 @@ impl Observer for SessionObserver {
             t_server_us,
             format!("{{\"dir\":\"run\",\"t_server_us\":{t_server_us},\"run\":{run_json}}}"),
         );
+        let run = serde_json::from_str::<serde_json::Value>(run_json).ok();
+        if let Some(flicker) = run.as_ref().and_then(ssvep::completed_flicker) {
+            ssvep::decode_in_background(
+                Arc::clone(&self.eeg),
+                Arc::clone(&self.recorder),
+                self.hub.clone(),
+                flicker,
+                self.ssvep_channels.clone(),
+                self.line_hz,
+            );
+        }
     }
 }

@@ -1,0 +1,235 @@
+//! The live SSVEP decoder: when a flicker run ends, CCA (the paper's decoder) over the EEG
+//! recorded while it was on screen ranks its targets by canonical correlation. The result goes
+//! into the session's recording (stream `noir-ssvep`) and onto the dashboard's log.
+//!
+//! The session loop (what / how / where) will call [`decode`] itself; until then every
+//! completed flicker is decoded, so a lab sees from the first flicker whether the cap works.
+
+use std::sync::{Arc, Weak};
+use std::time::{Duration, Instant};
+
+use noir_decode::channels;
+use noir_decode::ssvep::{CcaConfig, CcaPlan};
+use noir_protocol::LogLevel;
+use serde::Serialize;
+
+use super::eeg::EegStream;
+use super::recorder::Recorder;
+use crate::hub::Hub;
+
+/// Stream of the session's XDF that holds the decoder's outputs.
+pub const SSVEP_STREAM: &str = "noir-ssvep";
+
+/// The visual pathway's delay: the window starts this long after the flicker's first frame.
+pub const LATENCY_S: f64 = 0.14;
+
+/// Shortest window worth decoding, s.
+const MIN_WINDOW_S: f64 = 1.0;
+
+/// How long to wait for the ring to hold the flicker's end (the simulator holds chunks back
+/// until the page's frame log has arrived).
+const WAIT_FOR_DATA: Duration = Duration::from_secs(3);
+
+/// A flicker to decode: when it was on screen and at which presented frequencies.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlickerWindow {
+    pub run_id: u64,
+    pub onset_us: i64,
+    pub end_us: i64,
+    /// Presented frequency of each target, in target order.
+    pub freqs_hz: Vec<f64>,
+}
+
+/// The decoder's answer.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SsvepDecision {
+    pub decoder: &'static str,
+    pub run_id: u64,
+    pub window_start_us: i64,
+    pub window_s: f64,
+    pub freqs_hz: Vec<f64>,
+    /// Canonical correlation per target, in target order.
+    pub rho: Vec<f64>,
+    /// Targets best first.
+    pub ranked: Vec<usize>,
+    pub channels: Vec<String>,
+}
+
+/// Why a flicker could not be decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum SsvepError {
+    #[error("no EEG stream")]
+    NoStream,
+    #[error(
+        "the flicker lasted {window_s:.2} s; at least {MIN_WINDOW_S} s after the latency is needed"
+    )]
+    TooShort { window_s: f64 },
+    #[error("the EEG has none of the SSVEP channels {wanted:?}: {reason}")]
+    Channels { wanted: Vec<String>, reason: String },
+    #[error("the EEG does not cover the flicker: {reason}")]
+    Window { reason: String },
+    #[error("CCA: {reason}")]
+    Cca { reason: String },
+}
+
+/// Parse a completed flicker run from its recorded JSON (`StimulusLog` run), if it is one.
+pub fn completed_flicker(run: &serde_json::Value) -> Option<FlickerWindow> {
+    if run["kind"]["run"] != "flicker" || run["outcome"]["outcome"] != "completed" {
+        return None;
+    }
+    let flicker = &run["flicker"];
+    let freqs_hz = flicker["planned"]
+        .as_array()?
+        .iter()
+        .map(|p| p["presented_hz"].as_f64())
+        .collect::<Option<Vec<f64>>>()?;
+    Some(FlickerWindow {
+        run_id: run["run_id"].as_u64()?,
+        onset_us: flicker["onset_server_us"].as_i64()?,
+        end_us: flicker["end_server_us"].as_i64()?,
+        freqs_hz,
+    })
+}
+
+/// CCA over the flicker's EEG on the configured SSVEP channels (by site name; the occipital
+/// sites when none of them are there).
+pub fn decode(
+    eeg: &EegStream,
+    flicker: &FlickerWindow,
+    ssvep_channels: &[String],
+    line_hz: f64,
+) -> Result<SsvepDecision, SsvepError> {
+    let info = eeg.info().ok_or(SsvepError::NoStream)?;
+    let start_us = flicker.onset_us + (LATENCY_S * 1e6) as i64;
+    let window_s = (flicker.end_us - start_us) as f64 * 1e-6;
+    if window_s < MIN_WINDOW_S {
+        return Err(SsvepError::TooShort { window_s });
+    }
+    let wanted: Vec<&str> = ssvep_channels.iter().map(String::as_str).collect();
+    let picked = channels::pick_any(&info.ch_names, &wanted)
+        .or_else(|_| channels::pick_any(&info.ch_names, channels::OCCIPITAL))
+        .map_err(|e| SsvepError::Channels {
+            wanted: ssvep_channels.to_vec(),
+            reason: e.to_string(),
+        })?;
+    let window = eeg
+        .window(start_us, window_s)
+        .map_err(|e| SsvepError::Window {
+            reason: e.to_string(),
+        })?;
+    let n = window.data.len() / info.ch_names.len().max(1);
+    let plan = CcaPlan::new(
+        CcaConfig {
+            freqs_hz: flicker.freqs_hz.clone(),
+            n_harmonics: 2,
+            sfreq_hz: info.sfreq_hz,
+            line_hz: Some(line_hz),
+            notch_q: 30.0,
+        },
+        n,
+    )
+    .map_err(|e| SsvepError::Cca {
+        reason: e.to_string(),
+    })?;
+    let data: Vec<f64> = picked
+        .iter()
+        .flat_map(|&c| window.data[c * n..(c + 1) * n].iter().copied())
+        .collect();
+    let rho = plan
+        .correlations(&data, picked.len())
+        .map_err(|e| SsvepError::Cca {
+            reason: e.to_string(),
+        })?;
+    let mut ranked: Vec<usize> = (0..rho.len()).collect();
+    ranked.sort_by(|&a, &b| rho[b].total_cmp(&rho[a]));
+    Ok(SsvepDecision {
+        decoder: "cca",
+        run_id: flicker.run_id,
+        window_start_us: start_us,
+        window_s,
+        freqs_hz: flicker.freqs_hz.clone(),
+        rho,
+        ranked,
+        channels: picked.iter().map(|&c| info.ch_names[c].clone()).collect(),
+    })
+}
+
+/// Decode `flicker` on a thread of its own once the ring holds it; record and log the result.
+pub fn decode_in_background(
+    eeg: Arc<EegStream>,
+    recorder: Arc<Recorder>,
+    hub: Weak<Hub>,
+    flicker: FlickerWindow,
+    ssvep_channels: Vec<String>,
+    line_hz: f64,
+) {
+    let spawned = std::thread::Builder::new()
+        .name("noir-ssvep".into())
+        .spawn(move || {
+            let deadline = Instant::now() + WAIT_FOR_DATA;
+            while eeg
+                .span_us()
+                .is_none_or(|(_, newest)| newest < flicker.end_us)
+                && Instant::now() < deadline
+            {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let Some(hub) = hub.upgrade() else { return };
+            match decode(&eeg, &flicker, &ssvep_channels, line_hz) {
+                Ok(d) => {
+                    if let Ok(json) = serde_json::to_string(&d) {
+                        recorder.marker(SSVEP_STREAM, flicker.end_us, &json);
+                    }
+                    hub.log(LogLevel::Info, summary(&d));
+                }
+                Err(e) => hub.log(
+                    LogLevel::Warn,
+                    format!("SSVEP of flicker run {} not decoded: {e}", flicker.run_id),
+                ),
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!("cannot start the SSVEP decoder thread: {e}");
+    }
+}
+
+/// One dashboard line: the winner and the runner-up.
+fn summary(d: &SsvepDecision) -> String {
+    let part = |i: usize| format!("target {i} ({} Hz) rho {:.2}", d.freqs_hz[i], d.rho[i]);
+    let mut text = format!("SSVEP (CCA over {:.1} s, run {}): ", d.window_s, d.run_id);
+    if let Some(&best) = d.ranked.first() {
+        text.push_str(&format!("{} first", part(best)));
+    }
+    if let Some(&next) = d.ranked.get(1) {
+        text.push_str(&format!(", then {}", part(next)));
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn only_completed_flickers_are_decoded() {
+        let run = serde_json::json!({
+            "run_id": 3,
+            "kind": {"run": "flicker"},
+            "outcome": {"outcome": "completed", "at_server_us": 9},
+            "flicker": {
+                "planned": [{"presented_hz": 7.5}, {"presented_hz": 10.0}],
+                "onset_server_us": 1_000_000, "end_server_us": 5_000_000
+            }
+        });
+        let w = completed_flicker(&run).unwrap();
+        assert_eq!(w.freqs_hz, [7.5, 10.0]);
+        assert_eq!((w.run_id, w.onset_us, w.end_us), (3, 1_000_000, 5_000_000));
+        let mut stopped = run.clone();
+        stopped["outcome"]["outcome"] = "stopped".into();
+        assert!(completed_flicker(&stopped).is_none());
+        let mut calibration = run;
+        calibration["kind"]["run"] = "mi_calibration".into();
+        assert!(completed_flicker(&calibration).is_none());
+    }
+}
