@@ -186,7 +186,7 @@ pub struct LslConfig {
 }
 
 /// Scene sources that can be current at startup.
-pub const STARTUP_SCENES: &[&str] = &["tabletop", "none"];
+pub const STARTUP_SCENES: &[&str] = &["tabletop", "sim", "none"];
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]

@@ -274,6 +274,25 @@ fn own_origins(bind: IpAddr, port: u16) -> Vec<String> {
         .collect()
 }
 
+/// The simulator camera on the embedded default workspace.
+fn sim_camera() -> Result<camera::robot_view::SimCamera, StartError> {
+    let fail = |reason: String| StartError::Scene {
+        name: "sim".into(),
+        source: stimulus::SceneError::Capture {
+            source_name: "sim camera".into(),
+            reason,
+        },
+    };
+    let scene = camera::robot_view::default_scene();
+    let sim = noir_robot::FrankaSim::new(&scene).map_err(|e| fail(e.to_string()))?;
+    let cam = camera::Camera::new(640, 480).map_err(|e| fail(e.to_string()))?;
+    Ok(camera::robot_view::SimCamera::new(
+        cam,
+        Arc::new(std::sync::Mutex::new(sim)),
+        scene.table,
+    ))
+}
+
 /// Bind, then serve in the background until [`ServerHandle::shutdown`].
 pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
     let static_dir = config.server.static_dir.clone();
@@ -314,6 +333,14 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
             stimulus
                 .add_scene(&stimulus::Tabletop)
                 .map_err(scene_error)?,
+        ),
+        "sim" => Some(
+            stimulus
+                .add_scene(&sim_camera()?)
+                .map_err(|source| StartError::Scene {
+                    name: "sim".into(),
+                    source,
+                })?,
         ),
         _ => None,
     };

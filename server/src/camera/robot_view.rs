@@ -198,6 +198,62 @@ pub fn franka_scene(
     (scene, selectable)
 }
 
+/// The embedded default workspace: a mug, a bowl, a sponge and a teapot on the table, and a
+/// spill to wipe (the objects of the drawn table top, now as simulated bodies).
+pub fn default_scene() -> noir_robot::SceneSpec {
+    use noir_robot::scene::{ObjectSpec, Shape as S};
+    let cylinder = |radius_m: f64, height_m: f64| S::Cylinder { radius_m, height_m };
+    noir_robot::SceneSpec {
+        objects: vec![
+            ObjectSpec::new(
+                "mug.n.04_1",
+                "mug",
+                cylinder(0.04, 0.1),
+                Pose::at([0.5, -0.2, 0.05]),
+                0.2,
+            )
+            .with_role(Role::Container { fill_fraction: 0.0 }),
+            ObjectSpec::new(
+                "bowl.n.01_1",
+                "bowl",
+                cylinder(0.07, 0.06),
+                Pose::at([0.42, 0.05, 0.03]),
+                0.3,
+            )
+            .with_role(Role::Container { fill_fraction: 0.0 }),
+            ObjectSpec::new(
+                "sponge.n.01_1",
+                "sponge",
+                S::Box {
+                    size_m: [0.09, 0.06, 0.03],
+                },
+                Pose::at([0.6, 0.2, 0.015]),
+                0.05,
+            )
+            .with_role(Role::Wiper),
+            ObjectSpec::new(
+                "teapot.n.01_1",
+                "teapot",
+                cylinder(0.06, 0.14),
+                Pose::at([0.62, -0.05, 0.07]),
+                0.6,
+            )
+            .with_role(Role::Container { fill_fraction: 1.0 }),
+            ObjectSpec::new(
+                "stain.n.01_1",
+                "spill",
+                S::Box {
+                    size_m: [0.1, 0.1, 0.001],
+                },
+                Pose::at([0.4, 0.25, 0.0]),
+                0.01,
+            )
+            .with_role(Role::Stain),
+        ],
+        ..Default::default()
+    }
+}
+
 /// Render `sim` as a participant-page scene.
 pub fn capture_franka(
     camera: &mut Camera,
