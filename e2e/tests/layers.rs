@@ -10,7 +10,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-protocol", &[]),
     ("noir-decode", &[]),
     ("noir-bddl", &[]),
-    ("noir-robot", &[]),
+    ("noir-robot", &["noir-bddl"]),
     ("noir-session", &[]),
     ("noir-stimulus", &["noir-protocol"]),
     ("noir-frontend", &["noir-protocol", "noir-stimulus"]),

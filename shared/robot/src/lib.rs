@@ -10,6 +10,7 @@
 pub mod assets;
 pub mod backend;
 pub mod error;
+pub mod goals;
 pub mod kinematics;
 pub mod obj;
 pub mod pose;
@@ -21,6 +22,7 @@ pub mod triggers;
 
 pub use backend::{RobotBackend, RobotState, SkillStatus};
 pub use error::{LoadError, SceneError, SkillError};
+pub use goals::{GoalError, GoalReport, WorldSnapshot};
 pub use pose::Pose;
 pub use scene::{ObjectSpec, Role, SceneSpec, Shape};
 pub use sim::{FrankaConfig, FrankaSim};
