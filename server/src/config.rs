@@ -24,6 +24,9 @@ pub struct Config {
     pub recording: RecordingConfig,
     pub lsl: LslConfig,
     pub log: LogConfig,
+    /// The `[perception]` table (detector, model, thresholds); every key optional.
+    #[serde(default)]
+    pub perception: crate::perception::PerceptionConfig,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -266,6 +269,11 @@ impl Config {
             source_desc: String::new(),
             problem,
         };
+        if let Err(crate::perception::PerceptionError::Config { key, problem }) =
+            self.perception.validate()
+        {
+            return Err(bad(&key, problem));
+        }
         let token = &self.server.experimenter_token;
         if !token.is_empty() && token.chars().count() < MIN_TOKEN_CHARS {
             return Err(bad(
@@ -646,5 +654,15 @@ mod tests {
                 .to_string()
                 .contains("/nonexistent/noir.toml")
         );
+    }
+
+    #[test]
+    fn perception_is_part_of_the_config_and_checked_by_key() {
+        let c = Config::load(None, env(&[])).unwrap();
+        assert_eq!(c.perception, crate::perception::PerceptionConfig::default());
+        let e = Config::load(None, env(&[("NOIR_PERCEPTION__SCORE_MIN", "2")]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("perception.score_min"), "{e}");
     }
 }
