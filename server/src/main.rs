@@ -72,6 +72,11 @@ enum Command {
         #[command(subcommand)]
         which: BddlCommand,
     },
+    /// The NOIR tasks in config/tasks.
+    Tasks {
+        #[command(subcommand)]
+        which: TasksCommand,
+    },
     /// Detect objects in a PNG image (SSD-MobileNetV2 by default) and print each detection's
     /// label, score and box in pixels, best first.
     Detect(DetectArgs),
@@ -79,6 +84,20 @@ enum Command {
     Convert {
         #[command(subcommand)]
         which: ConvertCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum TasksCommand {
+    /// Run every task's reference solution in the Franka simulator and print per task
+    /// whether its BDDL goal holds afterwards, the steps and the simulated time. Exits with
+    /// status 1 when any task is unsolved.
+    Check {
+        /// The folder of <Name>.bddl + <Name>.toml tasks.
+        #[arg(long, default_value = "config/tasks")]
+        dir: PathBuf,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -352,6 +371,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 e.events_outside,
                 e.line_hz
             );
+            Ok(())
+        }
+        Command::Tasks {
+            which: TasksCommand::Check { dir, json },
+        } => {
+            let results = noir_server::tasks::tasks_check::check_dir(&dir)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&results)?);
+            } else {
+                for r in &results {
+                    println!(
+                        "{:<14} solved {:<5}  steps {:>2}  sim_time_s {:>6.2}",
+                        r.task, r.solved, r.steps, r.sim_time_s
+                    );
+                    for atom in r.failed_atoms.iter().flatten() {
+                        println!("    {atom}");
+                    }
+                }
+            }
+            if results.iter().any(|r| !r.solved) {
+                std::process::exit(1);
+            }
             Ok(())
         }
         Command::Bddl {

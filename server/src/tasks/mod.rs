@@ -2,3 +2,4 @@
 //! evaluation on the simulator come with the robot.
 
 pub mod bddl_check;
+pub mod tasks_check;
