@@ -168,3 +168,29 @@ fn a_malformed_bddl_file_is_refused_with_file_line_and_column() {
     std::fs::remove_dir_all(&dir).unwrap();
     std::fs::remove_dir_all(&dir2).unwrap();
 }
+
+#[test]
+fn one_push_short_leaves_the_puck_outside_the_goal() {
+    let (solved, atoms) = run_with("Hockey", |s| {
+        s.pop();
+    });
+    assert!(!solved);
+    assert_eq!(atoms, ["(ontop puck.n.02_1 goal.n.03_1) = false"]);
+}
+
+#[test]
+fn the_ham_on_the_wrong_slice_is_not_a_sandwich() {
+    // The ham goes onto the other slice (the one meant to cover it).
+    let (solved, atoms) = run_with("Sandwich", |s| {
+        s[1] = SkillCommand::Placing {
+            position_m: [0.4, 0.25, 0.03],
+            orientation: noir_robot::skills::PlaceOrientation::AsHeld,
+        };
+        s.truncate(2);
+    });
+    assert!(!solved);
+    assert!(
+        atoms.contains(&"(ontop ham.n.01_1 bread.n.01_1) = false".to_string()),
+        "{atoms:?}"
+    );
+}
