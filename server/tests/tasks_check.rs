@@ -194,3 +194,18 @@ fn the_ham_on_the_wrong_slice_is_not_a_sandwich() {
         "{atoms:?}"
     );
 }
+
+#[test]
+fn tiago_still_holding_the_can_has_not_disposed_of_it() {
+    let (solved, atoms) = run_with("TrashDisposal", |s| {
+        s.pop();
+    });
+    assert!(!solved);
+    assert_eq!(
+        atoms,
+        [
+            "(inside can.n.01_1 ashcan.n.01_1) = false",
+            "(grasped agent.n.01_1 can.n.01_1) = true"
+        ]
+    );
+}

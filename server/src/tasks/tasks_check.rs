@@ -12,7 +12,8 @@ use noir_bddl::Problem;
 use noir_robot::backend::{RobotBackend, SkillStatus};
 use noir_robot::goals::{self, AGENT_ID, TABLE_ID, WorldSnapshot};
 use noir_robot::scene::{ObjectSpec, SceneSpec, TableSpec};
-use noir_robot::{FrankaSim, SkillCommand};
+use noir_robot::tiago::{NamedPose, TiagoConfig};
+use noir_robot::{FrankaSim, SkillCommand, TiagoSim};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -23,6 +24,15 @@ pub const SKILL_TIMEOUT_S: f64 = 30.0;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskFile {
+    /// Which robot runs it.
+    #[serde(default)]
+    pub robot: TaskRobot,
+    /// Tiago only: the named base poses it can drive to.
+    #[serde(default)]
+    pub poses: Vec<NamedPose>,
+    /// Tiago only: where its base starts, `[x_m, y_m, yaw_rad]`.
+    #[serde(default)]
+    pub start: [f64; 3],
     /// The table (the default one when absent).
     #[serde(default)]
     pub table: TableSpec,
@@ -30,6 +40,17 @@ pub struct TaskFile {
     pub objects: Vec<ObjectSpec>,
     /// The reference solution, in order (`skill = "picking"`, then the skill's parameters).
     pub solution: Vec<SkillCommand>,
+}
+
+/// The robot a task is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskRobot {
+    /// The Franka Panda on the table (rapier3d physics).
+    #[default]
+    Franka,
+    /// The kinematic Tiago on the floor.
+    Tiago,
 }
 
 /// A loaded, checked task.
@@ -41,6 +62,12 @@ pub struct Task {
     pub problem: Problem,
     /// The scene.
     pub scene: SceneSpec,
+    /// Which robot, and for Tiago its poses and start.
+    pub robot: TaskRobot,
+    /// Tiago's named poses.
+    pub poses: Vec<NamedPose>,
+    /// Tiago's start, `[x_m, y_m, yaw_rad]`.
+    pub start: [f64; 3],
     /// The reference solution.
     pub solution: Vec<SkillCommand>,
 }
@@ -195,6 +222,9 @@ pub fn load_task(dir: &Path, name: &str) -> Result<Task, TaskError> {
         name: name.into(),
         problem,
         scene,
+        robot: file.robot,
+        poses: file.poses,
+        start: file.start,
         solution: file.solution,
     })
 }
@@ -227,11 +257,12 @@ pub fn load_tasks(dir: &Path) -> Result<Vec<Task>, TaskError> {
 }
 
 /// The world the goal is evaluated on.
-pub fn snapshot(sim: &FrankaSim, table: TableSpec) -> WorldSnapshot {
+pub fn snapshot(robot: &dyn RobotBackend, table: TableSpec) -> WorldSnapshot {
+    let state = robot.state();
     WorldSnapshot {
         table,
-        objects: sim.objects(),
-        held_object: sim.held_object(),
+        objects: state.objects,
+        held_object: state.held_object,
     }
 }
 
@@ -239,13 +270,24 @@ pub fn snapshot(sim: &FrankaSim, table: TableSpec) -> WorldSnapshot {
 /// evaluates the goal. A refused step is an error; a step that does not finish ends the run
 /// and the goal is evaluated as it stands.
 pub fn run_task(task: &Task, solution: &[SkillCommand]) -> Result<TaskResult, TaskError> {
-    let mut sim = FrankaSim::new(&task.scene).map_err(|e| TaskError::Scene {
+    let scene_error = |e: noir_robot::LoadError| TaskError::Scene {
         file: task.name.clone(),
         message: e.to_string(),
-    })?;
+    };
+    let mut robot: Box<dyn RobotBackend> = match task.robot {
+        TaskRobot::Franka => Box::new(FrankaSim::new(&task.scene).map_err(scene_error)?),
+        TaskRobot::Tiago => {
+            let cfg = TiagoConfig {
+                poses: task.poses.clone(),
+                start: task.start,
+                ..TiagoConfig::default()
+            };
+            Box::new(TiagoSim::new(&task.scene, cfg).map_err(scene_error)?)
+        }
+    };
     let mut steps = 0;
     for (i, command) in solution.iter().enumerate() {
-        let status = sim
+        let status = robot
             .run_skill(command, SKILL_TIMEOUT_S)
             .map_err(|e| TaskError::Step {
                 task: task.name.clone(),
@@ -258,12 +300,10 @@ pub fn run_task(task: &Task, solution: &[SkillCommand]) -> Result<TaskResult, Ta
             break;
         }
     }
-    let report =
-        goals::evaluate(&task.problem, &snapshot(&sim, task.scene.table)).map_err(|e| {
-            TaskError::Goal {
-                task: task.name.clone(),
-                source: e,
-            }
+    let report = goals::evaluate(&task.problem, &snapshot(robot.as_ref(), task.scene.table))
+        .map_err(|e| TaskError::Goal {
+            task: task.name.clone(),
+            source: e,
         })?;
     let failed: Vec<String> = report
         .atoms
@@ -274,7 +314,7 @@ pub fn run_task(task: &Task, solution: &[SkillCommand]) -> Result<TaskResult, Ta
         task: task.name.clone(),
         solved: report.satisfied,
         steps,
-        sim_time_s: sim.time_s(),
+        sim_time_s: robot.state().time_s,
         failed_atoms: (!report.satisfied).then_some(failed),
     })
 }
