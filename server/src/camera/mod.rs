@@ -519,34 +519,35 @@ impl Camera {
 
     /// The GPU mesh for a shape (uploaded on first use) and the scale to draw it with.
     fn mesh_for(&mut self, shape: &Shape) -> (String, [f32; 3]) {
-        let (key, scale, make): (String, [f32; 3], Box<dyn Fn() -> TriMesh>) = match shape {
-            Shape::Box { half_extents_m } => {
-                ("box".into(), *half_extents_m, Box::new(TriMesh::unit_box))
-            }
+        let (key, scale) = match shape {
+            Shape::Box { half_extents_m } => ("box".to_owned(), *half_extents_m),
             Shape::Cylinder {
                 radius_m,
                 half_height_m,
             } => (
-                "cylinder".into(),
+                "cylinder".to_owned(),
                 [*radius_m, *radius_m, *half_height_m],
-                Box::new(|| TriMesh::unit_cylinder(32)),
             ),
-            Shape::Sphere { radius_m } => (
-                "sphere".into(),
-                [*radius_m; 3],
-                Box::new(|| TriMesh::unit_sphere(16, 32)),
-            ),
-            Shape::Mesh { key, mesh, scale } => {
-                let mesh = Arc::clone(mesh);
-                (
-                    format!("mesh:{key}"),
-                    *scale,
-                    Box::new(move || mesh.as_ref().clone()),
-                )
-            }
+            Shape::Sphere { radius_m } => ("sphere".to_owned(), [*radius_m; 3]),
+            Shape::Mesh { key, scale, .. } => (format!("mesh:{key}"), *scale),
         };
         if !self.meshes.contains_key(&key) {
-            let mesh = make();
+            let unit;
+            let mesh = match shape {
+                Shape::Box { .. } => {
+                    unit = TriMesh::unit_box();
+                    &unit
+                }
+                Shape::Cylinder { .. } => {
+                    unit = TriMesh::unit_cylinder(32);
+                    &unit
+                }
+                Shape::Sphere { .. } => {
+                    unit = TriMesh::unit_sphere(16, 32);
+                    &unit
+                }
+                Shape::Mesh { mesh, .. } => mesh.as_ref(),
+            };
             let bytes: Vec<u8> = mesh.vertices.iter().flat_map(|v| v.to_le_bytes()).collect();
             let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("camera mesh"),
@@ -555,13 +556,9 @@ impl Camera {
                 mapped_at_creation: false,
             });
             self.queue.write_buffer(&buffer, 0, &bytes);
-            self.meshes.insert(
-                key.clone(),
-                GpuMesh {
-                    buffer,
-                    n_vertices: mesh.n_vertices(),
-                },
-            );
+            let n_vertices = mesh.n_vertices();
+            self.meshes
+                .insert(key.clone(), GpuMesh { buffer, n_vertices });
         }
         (key, scale)
     }

@@ -79,6 +79,16 @@ pub struct RobotState {
     pub skill: SkillStatus,
 }
 
+/// Fixed steps of `dt_s` that cover `duration_s` (at least one for a positive duration, none
+/// for a non-positive or non-finite one): how a simulated backend's `advance` counts.
+pub fn steps_for(duration_s: f64, dt_s: f64) -> u64 {
+    if duration_s.is_finite() && duration_s > 0.0 && dt_s > 0.0 {
+        (duration_s / dt_s).round().max(1.0) as u64
+    } else {
+        0
+    }
+}
+
 /// A robot that runs primitive skills. The simulator advances its own clock in `advance`; a
 /// ROS backend would wait for real time and poll its action servers there.
 pub trait RobotBackend {

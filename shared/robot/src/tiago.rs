@@ -546,12 +546,7 @@ impl RobotBackend for TiagoSim {
     }
 
     fn advance(&mut self, duration_s: f64) -> SkillStatus {
-        let n = if duration_s.is_finite() && duration_s > 0.0 {
-            (duration_s / self.cfg.dt_s).round().max(1.0) as u64
-        } else {
-            0
-        };
-        for _ in 0..n {
+        for _ in 0..crate::backend::steps_for(duration_s, self.cfg.dt_s) {
             self.step();
             if self.exec.is_none() {
                 break;

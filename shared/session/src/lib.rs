@@ -315,7 +315,7 @@ impl Session {
                 let back = self.before_pause;
                 self.enter(t_us, back);
                 // A decision stage starts its decoding again; execution was never paused.
-                self.restart_stage(catalog)
+                self.restart_stage(t_us)
             }
             (Stage::Execute | Stage::Interrupting, Event::Pause) => Vec::new(),
             (Stage::Stopped | Stage::Done | Stage::Paused, e) => {
@@ -602,9 +602,7 @@ impl Session {
     }
 
     /// A stage restarted after a pause: decode again from scratch.
-    fn restart_stage(&mut self, catalog: &dyn SkillCatalog) -> Vec<Command> {
-        let t_us = self.records.last().map_or(0, |r| r.t_us);
-        let _ = catalog;
+    fn restart_stage(&mut self, t_us: i64) -> Vec<Command> {
         match self.stage {
             Stage::What | Stage::Confirm if self.object.is_none() => self.begin_what(t_us),
             Stage::How => self.begin_how(t_us),

@@ -914,13 +914,7 @@ impl RobotBackend for FrankaSim {
     }
 
     fn advance(&mut self, duration_s: f64) -> SkillStatus {
-        let dt = self.cfg.physics.dt_s;
-        let n = if duration_s.is_finite() && duration_s > 0.0 {
-            (duration_s / dt).round().max(1.0) as u64
-        } else {
-            0
-        };
-        for _ in 0..n {
+        for _ in 0..crate::backend::steps_for(duration_s, self.cfg.physics.dt_s) {
             self.step();
             if self.exec.is_none() {
                 break;
