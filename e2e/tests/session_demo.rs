@@ -1,8 +1,8 @@
 //! The main job end to end: `noir demo`'s sessions with a headless participant page in
-//! Chromium. The simulated participant is calibrated (EMG, then 4-class MI with its 4-fold
-//! cross-validated accuracy), then solves WipeSpill by its simulated brain signals through
-//! the real page, decoders and simulated robot, with one wrong selection rejected by clench
-//! and one running skill stopped by clench. The goal holds, every stage is in the XDF
+//! Chromium. The simulated participant is calibrated (EMG, then 4-class MI and the cursor's
+//! 2-class MI, each with its 4-fold cross-validated accuracy), then solves WipeSpill by its
+//! simulated brain signals through the real page, decoders and simulated robot, with one wrong
+//! selection rejected by clench and one running skill stopped by clench. The goal holds, every stage is in the XDF
 //! recording, the report is complete, and the fitted models are stored. Then, with those
 //! models: WipeSpill resumed from the journal of a killed run, and the Tiago's TrashDisposal.
 
@@ -30,6 +30,8 @@ fn quick_config(models_dir: &std::path::Path) -> Config {
     s.cursor_window_s = 1.0;
     s.calibration_blocks = 1;
     s.calibration_trials_per_class = 4;
+    s.mi2_calibration_blocks = 1;
+    s.mi2_calibration_trials_per_class = 4;
     s.calibration_cue_s = 2.5;
     s.calibration_record_s = 2.0;
     s.models_dir = models_dir.to_owned();
@@ -135,6 +137,9 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
     );
     let mi_cv = log["models"]["mi_cv_accuracy"].as_f64().unwrap();
     assert!(mi_cv > 0.6, "MI calibration accuracy {mi_cv}");
+    let mi2_cv = log["models"]["mi2_cv_accuracy"].as_f64().unwrap();
+    assert!(mi2_cv > 0.6, "MI 2-class calibration accuracy {mi2_cv}");
+    assert!(md.contains("| MI 2-class ("), "no 2-class calibration row");
 
     // The recording: every stage of the loop is in noir-session, and the EEG is there.
     let xdf = read_xdf(outcome.recording.as_ref().unwrap()).unwrap();
@@ -166,7 +171,7 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
     assert!(xdf.streams.iter().any(|s| s.name == "noir-ssvep"));
 
     // The models are stored for the next session of this participant.
-    for f in ["mi.json", "emg.json"] {
+    for f in ["mi.json", "mi2.json", "emg.json"] {
         assert!(models_dir.join("sim").join(f).is_file(), "{f} not stored");
     }
 

@@ -46,8 +46,11 @@ pub struct SessionConfig {
     pub mi_window_s: f64,
     /// Seconds of "clench if incorrect" countdown before the 500 ms EMG window.
     pub confirm_countdown_s: u32,
-    /// Cursor: one 2-way MI decision per window, s; the step it moves, as a fraction of the
-    /// image (x, y) or of the workspace height (z); most steps along one axis.
+    /// How the cursor moves: `axes` (NOIR: x, then y, then z) or `planar` (NOIR 2.0: in the
+    /// image plane at once, then z).
+    pub cursor_mode: CursorMode,
+    /// Cursor: one MI decision per window, s; the step it moves, as a fraction of the image
+    /// (x, y) or of the workspace height (z); most steps along one axis (or in the plane).
     pub cursor_window_s: f64,
     pub cursor_step: f64,
     pub cursor_max_steps: u32,
@@ -58,6 +61,10 @@ pub struct SessionConfig {
     /// MI calibration: blocks, trials per class and block... as the paper (4 x 5 per class).
     pub calibration_blocks: u32,
     pub calibration_trials_per_class: u32,
+    /// The cursor's 2-class MI calibration (left vs right hand): blocks, trials per class and
+    /// block (the paper's 4 x 5); same cue and recording lengths.
+    pub mi2_calibration_blocks: u32,
+    pub mi2_calibration_trials_per_class: u32,
     /// Cue length and the recorded part of it, s.
     pub calibration_cue_s: f64,
     pub calibration_record_s: f64,
@@ -72,6 +79,18 @@ pub struct SessionConfig {
     /// Pause the loop while no experimenter dashboard is connected (a lab's safety rule; the
     /// unattended `noir demo` turns it off).
     pub pause_without_experimenter: bool,
+}
+
+/// `[session] cursor_mode`: how positions are chosen.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CursorMode {
+    /// NOIR: x, then y, then z, one 2-way MI decision per step (left hand -, right hand +).
+    #[default]
+    Axes,
+    /// NOIR 2.0: x and y together by 4-class MI, each step the probability-weighted sum of the
+    /// classes' directions (`noir_stimulus::cursor::plane_step`), then z as in `axes`.
+    Planar,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -291,6 +310,11 @@ impl SessionConfig {
             (
                 "calibration_trials_per_class",
                 self.calibration_trials_per_class,
+            ),
+            ("mi2_calibration_blocks", self.mi2_calibration_blocks),
+            (
+                "mi2_calibration_trials_per_class",
+                self.mi2_calibration_trials_per_class,
             ),
         ] {
             if v == 0 {
@@ -721,7 +745,20 @@ mod tests {
             (10.0, 5.0)
         );
         assert!(c.session.pause_without_experimenter);
+        assert_eq!(c.session.cursor_mode, CursorMode::Axes);
+        let planar = Config::load(None, env(&[("NOIR_SESSION__CURSOR_MODE", "planar")])).unwrap();
+        assert_eq!(planar.session.cursor_mode, CursorMode::Planar);
         for (var, value, key) in [
+            (
+                "NOIR_SESSION__CURSOR_MODE",
+                "diagonal",
+                "`session.cursor_mode`",
+            ),
+            (
+                "NOIR_SESSION__MI2_CALIBRATION_TRIALS_PER_CLASS",
+                "0",
+                "`session.mi2_calibration_trials_per_class`",
+            ),
             ("NOIR_SESSION__FREQS_HZ", "[6.0]", "`session.freqs_hz`"),
             (
                 "NOIR_SESSION__FREQS_HZ",

@@ -31,7 +31,7 @@ use super::models::{Models, pick_rows, wait_for_eeg};
 use super::participant::{self, Script, Want};
 use crate::camera::View;
 use crate::camera::robot_view::{SimCamera, TiagoCamera, franka_view, tiago_view};
-use crate::config::{EegConfig, SessionConfig};
+use crate::config::{CursorMode, EegConfig, SessionConfig};
 use crate::hub::Hub;
 use crate::live::Live;
 use crate::live::ssvep::{self, FlickerWindow};
@@ -135,7 +135,27 @@ pub struct ModelSummary {
     pub mi_cv_accuracy: Option<f64>,
     pub mi_trials: Option<usize>,
     pub mi_method: Option<String>,
+    /// The cursor's 2-class (left vs right hand) MI model.
+    pub mi2_cv_accuracy: Option<f64>,
+    pub mi2_trials: Option<usize>,
+    pub mi2_method: Option<String>,
     pub emg_margin: Option<f64>,
+}
+
+impl ModelSummary {
+    /// What `models` were fitted on and how well they cross-validated.
+    pub fn of(models: &Models) -> Self {
+        let method = |m: &super::models::MiModel| m.model.config.method.to_string();
+        ModelSummary {
+            mi_cv_accuracy: models.mi.as_ref().map(|m| m.cv_accuracy),
+            mi_trials: models.mi.as_ref().map(|m| m.n_trials),
+            mi_method: models.mi.as_ref().map(method),
+            mi2_cv_accuracy: models.mi2.as_ref().map(|m| m.cv_accuracy),
+            mi2_trials: models.mi2.as_ref().map(|m| m.n_trials),
+            mi2_method: models.mi2.as_ref().map(method),
+            emg_margin: models.emg.as_ref().map(|m| m.margin),
+        }
+    }
 }
 
 /// The loop and everything it drives.
@@ -254,15 +274,7 @@ impl Runner {
             max_alternatives: cfg.max_alternatives,
         })
         .map_err(|e| fail(e.to_string()))?;
-        let summary = ModelSummary {
-            mi_cv_accuracy: models.mi.as_ref().map(|m| m.cv_accuracy),
-            mi_trials: models.mi.as_ref().map(|m| m.n_trials),
-            mi_method: models
-                .mi
-                .as_ref()
-                .map(|m| m.model.config.method.to_string()),
-            emg_margin: models.emg.as_ref().map(|m| m.margin),
-        };
+        let summary = ModelSummary::of(&models);
         let now = hub.now_us();
         let status = SessionStatus {
             mi_cv_accuracy: summary.mi_cv_accuracy,
@@ -899,11 +911,21 @@ impl Runner {
         }
     }
 
-    /// MI class probabilities of `[start_us, +window_s)`, as (cue, probability).
+    /// 4-class MI probabilities of `[start_us, +window_s)`, as (cue, probability).
     async fn mi_in(&self, start_us: i64, window_s: f64) -> Result<Vec<(MiCue, f64)>, String> {
         let Some(mi) = &self.models.mi else {
             return Err("no MI model".into());
         };
+        self.mi_of(mi, start_us, window_s).await
+    }
+
+    /// Class probabilities of model `mi` over `[start_us, +window_s)`, as (cue, probability).
+    async fn mi_of(
+        &self,
+        mi: &super::models::MiModel,
+        start_us: i64,
+        window_s: f64,
+    ) -> Result<Vec<(MiCue, f64)>, String> {
         let window = self.eeg_window(start_us, window_s).await?;
         let wanted: Vec<&str> = mi.channels.iter().map(String::as_str).collect();
         let picked = channels::pick(&window.ch_names, &wanted).map_err(|e| e.to_string())?;
@@ -1066,7 +1088,8 @@ impl Runner {
         ws.min_m[2] + f * (ws.max_m[2] - ws.min_m[2])
     }
 
-    /// The cursor: x, then y, then z, one 2-way MI step per window, a clench ends an axis.
+    /// The cursor: x, then y, then z (`[session] cursor_mode = "axes"`), or the image plane at
+    /// once and then z (`"planar"`), one MI step per window; a clench ends an axis (the plane).
     async fn choose_position(
         &mut self,
         param: &str,
@@ -1087,118 +1110,33 @@ impl Runner {
         // Image position is read at the start's height; z is then a height of its own.
         let target = want.and_then(|t| {
             let xy = self.view.project(ASPECT, [t[0], t[1], start[2]])?;
-            Some([xy[0], xy[1], Self::z_fraction(t[2])])
+            Some(CursorPosition {
+                x: xy[0],
+                y: xy[1],
+                z: Self::z_fraction(t[2]),
+            })
         });
         let mut position = CursorPosition {
             x: xy0[0],
             y: xy0[1],
             z: Self::z_fraction(start[2]),
         };
-        let step = self.cfg.cursor_step;
-        for axis in [CursorAxis::X, CursorAxis::Y, CursorAxis::Z] {
+        let (axes, plane_steps): (&[CursorAxis], u32) = match self.cfg.cursor_mode {
+            CursorMode::Axes => (&[CursorAxis::X, CursorAxis::Y, CursorAxis::Z], 1),
+            // The plane covers two axes' way.
+            CursorMode::Planar => (&[CursorAxis::Xy, CursorAxis::Z], 2),
+        };
+        for &axis in axes {
             self.stimulus
                 .control(WHO, ControlCommand::ShowCursor { position, axis });
-            for _ in 0..self.cfg.cursor_max_steps {
-                let now_value = match axis {
-                    CursorAxis::X => position.x,
-                    CursorAxis::Y => position.y,
-                    _ => position.z,
-                };
-                let wanted = target.map(|t| match axis {
-                    CursorAxis::X => t[0],
-                    CursorAxis::Y => t[1],
-                    _ => t[2],
-                });
-                let intended = wanted.map(|w| {
-                    if (w - now_value).abs() <= step * 0.5 {
-                        None
-                    } else {
-                        Some(w > now_value)
-                    }
-                });
-                match intended {
-                    Some(None) => self.set_intent(participant::clenching(true)),
-                    Some(Some(positive)) => self.set_intent(participant::imagining(if positive {
-                        MiCue::Right
-                    } else {
-                        MiCue::Left
-                    })),
-                    None => {}
-                }
-                let t0 = self.now();
-                let window_s = self.cfg.cursor_window_s;
-                self.detail(
-                    format!(
-                        "Cursor along {axis:?} at ({:.2}, {:.2}, {:.2}): left / right hand, clench to stop",
-                        position.x, position.y, position.z
-                    ),
-                    Some(t0 + (window_s * 1e6) as i64),
-                );
-                self.sleep_until(t0 + (window_s * 1e6) as i64).await;
-                self.rest();
-                // The last half second for the clench, the rest after the reaction for MI.
-                let emg_start = t0 + ((window_s - 0.5) * 1e6) as i64;
-                let clench = self.clench_in(emg_start, 0.5).await;
-                let (clenched, emg_score) = match clench {
-                    Ok(c) => c,
-                    Err(why) => {
-                        self.failed("cursor EMG", why)?;
-                        continue;
-                    }
-                };
-                if clenched {
-                    self.log.decisions.push(DecisionRecord {
-                        stage: "cursor",
-                        start_us: t0,
-                        end_us: self.now(),
-                        n_options: 3,
-                        decoded: 2,
-                        intended: intended.map(|i| match i {
-                            None => 2,
-                            Some(p) => usize::from(p),
-                        }),
-                        scores: vec![0.0, 0.0, emg_score],
-                    });
-                    self.show_decision("probability", cursor_labels());
+            let max_steps = match axis {
+                CursorAxis::Xy => self.cfg.cursor_max_steps * plane_steps,
+                _ => self.cfg.cursor_max_steps,
+            };
+            for _ in 0..max_steps {
+                if self.cursor_step(axis, position, target).await? {
                     break;
                 }
-                let mi = self.mi_in(t0 + 300_000, window_s - 0.3).await;
-                let probs = match mi {
-                    Ok(p) => p,
-                    Err(why) => {
-                        self.failed("cursor MI", why)?;
-                        continue;
-                    }
-                };
-                let p = |cue: MiCue| {
-                    probs
-                        .iter()
-                        .find(|(c, _)| *c == cue)
-                        .map_or(0.0, |(_, p)| *p)
-                };
-                let positive = p(MiCue::Right) > p(MiCue::Left);
-                self.log.decisions.push(DecisionRecord {
-                    stage: "cursor",
-                    start_us: t0,
-                    end_us: self.now(),
-                    n_options: 3,
-                    decoded: usize::from(positive),
-                    intended: intended.map(|i| match i {
-                        None => 2,
-                        Some(p) => usize::from(p),
-                    }),
-                    scores: vec![p(MiCue::Left), p(MiCue::Right), emg_score],
-                });
-                self.show_decision("probability", cursor_labels());
-                let d = if positive { step } else { -step };
-                self.stimulus.control(
-                    WHO,
-                    ControlCommand::MoveCursor {
-                        dx: d,
-                        dy: d,
-                        dz: d,
-                    },
-                );
                 if let Some(c) = self.stimulus.cursor() {
                     position = c.position;
                 }
@@ -1217,6 +1155,134 @@ impl Runner {
             chosen[0], chosen[1], chosen[2]
         ));
         Ok(Event::PositionChosen { position: chosen })
+    }
+
+    /// One cursor window along `axis` (or in the plane): the simulated participant imagines
+    /// toward `target` or clenches; a clench in the window's last half second ends the axis
+    /// (`true`), otherwise MI moves the cursor: along an axis by the 2-class model (or the
+    /// 4-class model's hands), left -, right +; in the plane by the 4-class model
+    /// (`noir_stimulus::cursor::plane_step`).
+    async fn cursor_step(
+        &mut self,
+        axis: CursorAxis,
+        position: CursorPosition,
+        target: Option<CursorPosition>,
+    ) -> Result<bool, SessionFailure> {
+        let step = self.cfg.cursor_step;
+        let planar = axis == CursorAxis::Xy;
+        let (stage, options): (&'static str, &[MiCue]) = if planar {
+            ("plane", &MiCue::ALL)
+        } else {
+            ("cursor", &[MiCue::Left, MiCue::Right])
+        };
+        // Outer: whether the participant's wish is known; inner `None`: stop here.
+        let intended: Option<Option<MiCue>> = target.map(|t| match axis {
+            CursorAxis::Xy => {
+                participant::plane_cue([position.x, position.y], [t.x, t.y], step * 0.5)
+            }
+            CursorAxis::X => participant::axis_cue(position.x, t.x, step * 0.5),
+            CursorAxis::Y => participant::axis_cue(position.y, t.y, step * 0.5),
+            CursorAxis::Z => participant::axis_cue(position.z, t.z, step * 0.5),
+        });
+        match intended {
+            Some(None) => self.set_intent(participant::clenching(true)),
+            Some(Some(cue)) => self.set_intent(participant::imagining(cue)),
+            None => {}
+        }
+        let stop_index = options.len();
+        let intended_index = intended.map(|i| {
+            i.and_then(|c| options.iter().position(|o| *o == c))
+                .unwrap_or(stop_index)
+        });
+        let t0 = self.now();
+        let window_s = self.cfg.cursor_window_s;
+        let classes = options
+            .iter()
+            .map(|&c| format!("{} {}", c.symbol(), cue_name(c)))
+            .collect::<Vec<_>>()
+            .join(", ");
+        self.detail(
+            format!(
+                "Cursor along {axis:?} at ({:.2}, {:.2}, {:.2}): {classes}, clench to stop",
+                position.x, position.y, position.z
+            ),
+            Some(t0 + (window_s * 1e6) as i64),
+        );
+        self.sleep_until(t0 + (window_s * 1e6) as i64).await;
+        self.rest();
+        // The last half second for the clench, the rest after the reaction for MI.
+        let emg_start = t0 + ((window_s - 0.5) * 1e6) as i64;
+        let (clenched, emg_score) = match self.clench_in(emg_start, 0.5).await {
+            Ok(c) => c,
+            Err(why) => {
+                self.failed("cursor EMG", why)?;
+                return Ok(false);
+            }
+        };
+        let mut record = DecisionRecord {
+            stage,
+            start_us: t0,
+            end_us: self.now(),
+            n_options: options.len() + 1,
+            decoded: stop_index,
+            intended: intended_index,
+            scores: vec![0.0; options.len() + 1],
+        };
+        record.scores[stop_index] = emg_score;
+        if clenched {
+            self.log.decisions.push(record);
+            self.show_decision("probability", cursor_labels(options));
+            return Ok(true);
+        }
+        // The axes' hands come from the 2-class model when it is calibrated.
+        let model = match (planar, &self.models.mi2) {
+            (false, Some(mi2)) => mi2,
+            _ => match &self.models.mi {
+                Some(mi) => mi,
+                None => return Err(SessionFailure::NoModel("MI")),
+            },
+        };
+        let probs = match self.mi_of(model, t0 + 300_000, window_s - 0.3).await {
+            Ok(p) => p,
+            Err(why) => {
+                self.failed("cursor MI", why)?;
+                return Ok(false);
+            }
+        };
+        let p = |cue: MiCue| {
+            probs
+                .iter()
+                .find(|(c, _)| *c == cue)
+                .map_or(0.0, |(_, p)| *p)
+        };
+        for (k, &cue) in options.iter().enumerate() {
+            record.scores[k] = p(cue);
+        }
+        // The most probable option (the first of equals).
+        record.decoded = (1..options.len()).fold(0, |best, k| {
+            if record.scores[k] > record.scores[best] {
+                k
+            } else {
+                best
+            }
+        });
+        let (dx, dy, dz) = if planar {
+            let (dx, dy) = noir_stimulus::cursor::plane_step(&probs, step);
+            (dx, dy, 0.0)
+        } else {
+            // A 2-way decision: a whole step (the cursor keeps only the axis's component).
+            let d = if options[record.decoded] == MiCue::Right {
+                step
+            } else {
+                -step
+            };
+            (d, d, d)
+        };
+        self.log.decisions.push(record);
+        self.show_decision("probability", cursor_labels(options));
+        self.stimulus
+            .control(WHO, ControlCommand::MoveCursor { dx, dy, dz });
+        Ok(false)
     }
 
     /// Run the skill in real time on the simulator; a clench while it runs stops it.
@@ -1514,13 +1580,16 @@ fn skill_label(name: &str) -> String {
     )
 }
 
-/// What the cursor's decisions score: the two MI classes and the EMG.
-fn cursor_labels() -> Vec<String> {
-    vec![
-        "left hand".into(),
-        "right hand".into(),
-        "EMG / threshold".into(),
-    ]
+/// How the dashboard names an MI class ("left hand", "feet").
+fn cue_name(cue: MiCue) -> String {
+    cue.label().replace('_', " ")
+}
+
+/// What the cursor's decisions score: its MI classes and the EMG.
+fn cursor_labels(options: &[MiCue]) -> Vec<String> {
+    let mut labels: Vec<String> = options.iter().map(|&c| cue_name(c)).collect();
+    labels.push("EMG / threshold".into());
+    labels
 }
 
 /// The flicker a completed run showed.

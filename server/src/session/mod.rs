@@ -1,4 +1,5 @@
-//! The session a lab runs: calibration (EMG, MI) with its accuracy, then the what / how /
+//! The session a lab runs: calibration (EMG, 4-class MI, the cursor's 2-class MI) with its
+//! accuracy, then the what / how /
 //! where / confirm loop ([`driver::Runner`]) on the simulated robot until the task's BDDL goal
 //! holds, then the metrics report ([`report`]). `noir demo` ([`demo`]) runs all of it with a
 //! simulated participant who follows the task's reference solution.
@@ -37,8 +38,8 @@ pub enum RunError {
     Fit(#[from] CalibrationError),
 }
 
-/// Calibrate what `models` lacks, EMG first, then MI (the `[session]` schedule); `simulated`:
-/// the simulated participant follows the cues.
+/// Calibrate what `models` lacks, EMG first, then 4-class MI, then the cursor's 2-class MI (the
+/// `[session]` schedules); `simulated`: the simulated participant follows the cues.
 pub async fn calibrate_missing(
     models: &mut models::Models,
     live: &Live,
@@ -49,9 +50,14 @@ pub async fn calibrate_missing(
     if models.emg.is_none() {
         models.emg = Some(calibrate_emg(live, stimulus, simulated).await?);
     }
+    let (cfg, eeg, seed) = (&config.session, &config.eeg, config.sim.seed);
     if models.mi.is_none() {
-        let (cfg, eeg, seed) = (&config.session, &config.eeg, config.sim.seed);
-        models.mi = Some(calibrate_mi(live, stimulus, cfg, eeg, simulated, seed).await?);
+        let plan = MiPlan::four_class(cfg);
+        models.mi = Some(calibrate_mi(live, stimulus, &plan, cfg, eeg, simulated, seed).await?);
+    }
+    if models.mi2.is_none() {
+        let plan = MiPlan::two_class(cfg);
+        models.mi2 = Some(calibrate_mi(live, stimulus, &plan, cfg, eeg, simulated, seed).await?);
     }
     Ok(())
 }
@@ -239,41 +245,71 @@ pub async fn calibrate_emg(
     Ok(model)
 }
 
-/// The 4-class MI calibration (`[session]` blocks and trials) and its fitted decoder, with its
-/// 4-fold cross-validated accuracy on the dashboard.
+/// An MI calibration's classes and schedule size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MiPlan {
+    /// "MI calibration", "MI 2-class calibration": how the dashboard and the log name it.
+    pub what: &'static str,
+    pub classes: Vec<MiCue>,
+    pub n_blocks: u32,
+    pub trials_per_class: u32,
+}
+
+impl MiPlan {
+    /// The 4-class calibration (`[session] calibration_blocks`, `calibration_trials_per_class`).
+    pub fn four_class(cfg: &SessionConfig) -> Self {
+        Self {
+            what: "MI calibration",
+            classes: MiCue::ALL.to_vec(),
+            n_blocks: cfg.calibration_blocks,
+            trials_per_class: cfg.calibration_trials_per_class,
+        }
+    }
+
+    /// The cursor's left vs right hand calibration (`[session] mi2_calibration_*`).
+    pub fn two_class(cfg: &SessionConfig) -> Self {
+        Self {
+            what: "MI 2-class calibration",
+            classes: vec![MiCue::Left, MiCue::Right],
+            n_blocks: cfg.mi2_calibration_blocks,
+            trials_per_class: cfg.mi2_calibration_trials_per_class,
+        }
+    }
+}
+
+/// An MI calibration run (`plan`'s classes and blocks, `[session]` cue lengths) and its decoder
+/// fitted with `[session] mi_method`, with its 4-fold cross-validated accuracy on the dashboard.
 pub async fn calibrate_mi(
     live: &Live,
     stimulus: &Arc<Stimulus>,
+    plan: &MiPlan,
     cfg: &SessionConfig,
     eeg: &EegConfig,
     simulated: bool,
     seed: u64,
 ) -> Result<MiModel, RunError> {
-    let classes = MiCue::ALL.to_vec();
-    let mut plan = MiCalibration::new(
-        classes.clone(),
-        cfg.calibration_blocks,
-        cfg.calibration_trials_per_class,
-    );
-    plan.cue_s = cfg.calibration_cue_s;
-    plan.record_s = cfg.calibration_record_s;
-    let sequence = plan.plan(seed).map_err(|e| RunError::Refused {
-        what: "MI calibration",
+    let what = plan.what;
+    let mut schedule =
+        MiCalibration::new(plan.classes.clone(), plan.n_blocks, plan.trials_per_class);
+    schedule.cue_s = cfg.calibration_cue_s;
+    schedule.record_s = cfg.calibration_record_s;
+    let sequence = schedule.plan(seed).map_err(|e| RunError::Refused {
+        what,
         reason: e.to_string(),
     })?;
     let kind = RunKind::MiCalibration {
-        classes: classes.clone(),
-        n_blocks: cfg.calibration_blocks,
-        trials_per_class: cfg.calibration_trials_per_class,
+        classes: plan.classes.clone(),
+        n_blocks: plan.n_blocks,
+        trials_per_class: plan.trials_per_class,
         seed,
     };
-    let trials = play(live, stimulus, "MI calibration", kind, &sequence, simulated).await?;
+    let trials = play(live, stimulus, what, kind, &sequence, simulated).await?;
     let method: MiMethod = cfg.mi_method.parse().map_err(CalibrationError::Mi)?;
-    let model = models::fit_mi(&trials, &classes, &eeg.mi_channels, method)?;
+    let model = models::fit_mi(&trials, &plan.classes, &eeg.mi_channels, method)?;
     show_calibration(
         stimulus.hub(),
         format!(
-            "MI calibration: {}-fold cross-validated accuracy {:.0}%",
+            "{what}: {}-fold cross-validated accuracy {:.0}%",
             models::CV_FOLDS,
             model.cv_accuracy * 100.0
         ),
@@ -282,7 +318,7 @@ pub async fn calibrate_mi(
     stimulus.hub().log(
         LogLevel::Info,
         format!(
-            "MI calibration: {} trials, {}-fold cross-validated accuracy {:.0}% ({method})",
+            "{what}: {} trials, {}-fold cross-validated accuracy {:.0}% ({method})",
             model.n_trials,
             models::CV_FOLDS,
             model.cv_accuracy * 100.0

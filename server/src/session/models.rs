@@ -193,12 +193,20 @@ pub fn fit_emg(trials: &[Trial]) -> Result<EmgModel, CalibrationError> {
     })
 }
 
-/// The stored models of one participant: `DIR/PARTICIPANT/mi.json` and `emg.json`.
+/// The stored models of one participant: `DIR/PARTICIPANT/mi.json` (4-class MI), `mi2.json`
+/// (the cursor's 2-class MI) and `emg.json`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Models {
     pub mi: Option<MiModel>,
+    /// Left vs right hand, for the cursor's 2-way steps (without it the cursor reads those two
+    /// classes of `mi`).
+    pub mi2: Option<MiModel>,
     pub emg: Option<EmgModel>,
 }
+
+const MI_FILE: &str = "mi.json";
+const MI2_FILE: &str = "mi2.json";
+const EMG_FILE: &str = "emg.json";
 
 fn participant_dir(dir: &Path, participant: &str) -> PathBuf {
     dir.join(participant)
@@ -227,18 +235,24 @@ impl Models {
                 }),
             }
         }
-        let mi: Option<MiModel> = read(base.join("mi.json"))?;
-        if let Some(m) = &mi {
-            m.model.check_version()?;
-        }
-        let emg: Option<EmgModel> = read(base.join("emg.json"))?;
+        let read_mi = |name: &str| -> Result<Option<MiModel>, CalibrationError> {
+            let mi: Option<MiModel> = read(base.join(name))?;
+            if let Some(m) = &mi {
+                m.model.check_version()?;
+            }
+            Ok(mi)
+        };
+        let mi = read_mi(MI_FILE)?;
+        let mi2 = read_mi(MI2_FILE)?;
+        let emg: Option<EmgModel> = read(base.join(EMG_FILE))?;
         if let Some(m) = &emg {
             m.model.check_version()?;
         }
-        Ok(Models { mi, emg })
+        Ok(Models { mi, mi2, emg })
     }
 
-    /// Store both models (written to a temporary file first, so a crash never leaves half).
+    /// Store the models there are (each written to a temporary file first, so a crash never
+    /// leaves half).
     pub fn save(&self, dir: &Path, participant: &str) -> Result<(), CalibrationError> {
         let base = participant_dir(dir, participant);
         let fail = |path: &Path, e: &dyn std::fmt::Display| CalibrationError::File {
@@ -253,11 +267,13 @@ impl Models {
             std::fs::write(&tmp, json).map_err(|e| fail(&tmp, &e))?;
             std::fs::rename(&tmp, &path).map_err(|e| fail(&path, &e))
         };
-        if let Some(mi) = &self.mi {
-            write("mi.json", serde_json::to_string_pretty(mi))?;
+        for (name, mi) in [(MI_FILE, &self.mi), (MI2_FILE, &self.mi2)] {
+            if let Some(mi) = mi {
+                write(name, serde_json::to_string_pretty(mi))?;
+            }
         }
         if let Some(emg) = &self.emg {
-            write("emg.json", serde_json::to_string_pretty(emg))?;
+            write(EMG_FILE, serde_json::to_string_pretty(emg))?;
         }
         Ok(())
     }

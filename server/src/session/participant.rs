@@ -53,6 +53,35 @@ pub fn clenching(clench: bool) -> LiveIntent {
     }
 }
 
+/// The simulated participant at one cursor step along an axis: the hand that moves the cursor
+/// toward `wanted` (right hand: larger), or `None` to clench (within `tolerance` of it).
+pub fn axis_cue(now: f64, wanted: f64, tolerance: f64) -> Option<MiCue> {
+    if (wanted - now).abs() <= tolerance {
+        None
+    } else if wanted > now {
+        Some(MiCue::Right)
+    } else {
+        Some(MiCue::Left)
+    }
+}
+
+/// The simulated participant at one planar cursor step (image fractions, y down): the class
+/// whose direction (`noir_stimulus::cursor::plane_direction`) closes the larger of the two
+/// gaps to `wanted`, or `None` to clench (both within `tolerance`). One class at a time: a
+/// person imagines one movement, so a diagonal is walked as a staircase.
+pub fn plane_cue(now: [f64; 2], wanted: [f64; 2], tolerance: f64) -> Option<MiCue> {
+    let (gx, gy) = (wanted[0] - now[0], wanted[1] - now[1]);
+    if gx.abs() <= tolerance && gy.abs() <= tolerance {
+        None
+    } else if gx.abs() >= gy.abs() {
+        axis_cue(now[0], wanted[0], tolerance)
+    } else if gy > 0.0 {
+        Some(MiCue::Legs)
+    } else {
+        Some(MiCue::Rest)
+    }
+}
+
 /// What the participant wants for the current step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Want {

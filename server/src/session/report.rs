@@ -88,7 +88,7 @@ pub fn metrics(log: &SessionLog) -> Metrics {
     for d in &log.decisions {
         by_stage.entry(d.stage).or_default().push(d);
     }
-    let order = ["what", "how", "where", "cursor", "confirm"];
+    let order = ["what", "how", "where", "plane", "cursor", "confirm"];
     let stages = order
         .iter()
         .filter_map(|s| by_stage.get(s).map(|d| stage_metrics(s, d)))
@@ -176,13 +176,24 @@ pub fn markdown(log: &SessionLog, m: &Metrics) -> String {
     }
     let _ = writeln!(s, "## Calibration\n");
     let _ = writeln!(s, "| decoder | measure | value |\n|---|---|---|");
-    let _ = writeln!(
-        s,
-        "| MI ({}) | 4-fold CV accuracy over {} trials | {} |",
-        log.models.mi_method.as_deref().unwrap_or("–"),
-        log.models.mi_trials.map_or("–".into(), |n| n.to_string()),
-        pct(log.models.mi_cv_accuracy)
-    );
+    let mo = &log.models;
+    for (name, method, trials, accuracy) in [
+        ("MI", &mo.mi_method, mo.mi_trials, mo.mi_cv_accuracy),
+        (
+            "MI 2-class",
+            &mo.mi2_method,
+            mo.mi2_trials,
+            mo.mi2_cv_accuracy,
+        ),
+    ] {
+        let _ = writeln!(
+            s,
+            "| {name} ({}) | 4-fold CV accuracy over {} trials | {} |",
+            method.as_deref().unwrap_or("–"),
+            trials.map_or("–".into(), |n| n.to_string()),
+            pct(accuracy)
+        );
+    }
     let _ = writeln!(
         s,
         "| EMG | clench / rest margin | {} |\n",

@@ -202,3 +202,204 @@ fn a_tiago_step_is_the_object_the_participant_points_at() {
         }
     }
 }
+
+/// Left / right hand imagery from the simulated participant, as calibration trials: `n_per_class`
+/// of each, alternating, `trial_s` each with a second of rest between them.
+fn hand_trials(n_per_class: usize, trial_s: f64) -> Vec<super::models::Trial> {
+    use crate::acquisition::replay::Source;
+    use crate::acquisition::sim::{Imagery, Intent, ScriptStep, SimConfig, Simulator};
+    use crate::live::EegWindow;
+    use crate::stimulus::TrialWindow;
+    use noir_protocol::stimulus::MiCue;
+
+    let period_s = trial_s + 1.0;
+    let cues: Vec<MiCue> = (0..2 * n_per_class)
+        .map(|i| [MiCue::Left, MiCue::Right][i % 2])
+        .collect();
+    let mut script = Vec::new();
+    for (i, cue) in cues.iter().enumerate() {
+        let imagine = match cue {
+            MiCue::Left => Imagery::LeftHand,
+            _ => Imagery::RightHand,
+        };
+        script.push(ScriptStep {
+            start_s: i as f64 * period_s,
+            intent: Intent {
+                imagine: Some(imagine),
+                ..Intent::default()
+            },
+        });
+        script.push(ScriptStep {
+            start_s: i as f64 * period_s + trial_s,
+            intent: Intent::default(),
+        });
+    }
+    let config = SimConfig::default();
+    let (fs, names) = (config.sfreq_hz, config.ch_names.clone());
+    let mut sim = Simulator::new(config, script, Some(cues.len() as f64 * period_s), 0);
+    let mut frames: Vec<f32> = Vec::new();
+    while let Some(chunk) = sim.next_chunk().unwrap() {
+        frames.extend(chunk.frames);
+    }
+    let n_ch = names.len();
+    let n = (trial_s * fs) as usize;
+    cues.iter()
+        .enumerate()
+        .map(|(i, cue)| {
+            let first = (i as f64 * period_s * fs) as usize;
+            // The ring gives channel-major windows; the simulator frame-major chunks.
+            let data = (0..n_ch)
+                .flat_map(|c| (first..first + n).map(move |f| (f, c)))
+                .map(|(f, c)| f64::from(frames[f * n_ch + c]))
+                .collect();
+            let start_us = (i as f64 * period_s * 1e6) as i64;
+            let window = TrialWindow {
+                label: cue.label().into(),
+                cue_seq: i as u32,
+                start_server_us: start_us,
+                end_server_us: start_us + (trial_s * 1e6) as i64,
+                invalidated: None,
+            };
+            let eeg = EegWindow {
+                start_us,
+                sfreq_hz: fs,
+                ch_names: names.clone(),
+                data,
+            };
+            (window, Ok(eeg))
+        })
+        .collect()
+}
+
+#[test]
+fn the_cursors_two_class_calibration_is_fitted_reported_stored_and_reused() {
+    use noir_protocol::stimulus::MiCue;
+
+    use super::driver::{ModelSummary, SessionLog};
+    use super::models::{Models, fit_mi};
+    use super::report;
+
+    let config = crate::Config::embedded().unwrap();
+    let cfg = &config.session;
+    assert_eq!(
+        (
+            cfg.mi2_calibration_blocks,
+            cfg.mi2_calibration_trials_per_class
+        ),
+        (4, 5),
+        "the paper's 20 trials per class in 4 blocks"
+    );
+    let plan = super::MiPlan::two_class(cfg);
+    assert_eq!(plan.classes, [MiCue::Left, MiCue::Right]);
+
+    let trials = hand_trials(12, 2.0);
+    let method = cfg.mi_method.parse().unwrap();
+    let mi2 = fit_mi(&trials, &plan.classes, &config.eeg.mi_channels, method).unwrap();
+    assert_eq!(mi2.n_trials, 24);
+    assert_eq!(mi2.classes, [MiCue::Left, MiCue::Right]);
+    // Lateralised mu/beta loss separates the hands well above chance (0.5).
+    assert!(
+        mi2.cv_accuracy > 0.8,
+        "2-class CV accuracy {}",
+        mi2.cv_accuracy
+    );
+
+    // Stored next to the other models, and read back as it was.
+    let dir = std::env::temp_dir().join(format!("noir-mi2-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let models = Models {
+        mi2: Some(mi2.clone()),
+        ..Models::default()
+    };
+    models.save(&dir, "P07").unwrap();
+    assert!(dir.join("P07/mi2.json").is_file());
+    assert!(
+        !dir.join("P07/mi.json").exists(),
+        "no 4-class model was fitted"
+    );
+    let back = Models::load(&dir, "P07").unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(back.mi.is_none() && back.emg.is_none());
+    let reused = back.mi2.as_ref().unwrap();
+    assert_eq!(
+        (
+            &reused.classes,
+            &reused.channels,
+            reused.n_trials,
+            reused.cv_accuracy
+        ),
+        (&mi2.classes, &mi2.channels, mi2.n_trials, mi2.cv_accuracy)
+    );
+    // It decides as it did before storing (JSON keeps the numbers to their last digit or so).
+    for (w, eeg) in &trials[..4] {
+        let eeg = eeg.as_ref().unwrap();
+        let picked = noir_decode::channels::pick(
+            &eeg.ch_names,
+            &mi2.channels.iter().map(String::as_str).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        let x = super::models::pick_rows(eeg, &picked);
+        let (a, b) = (
+            mi2.model.predict_proba(&x).unwrap(),
+            reused.model.predict_proba(&x).unwrap(),
+        );
+        assert!(
+            a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-9),
+            "{}: {a:?} then {b:?}",
+            w.label
+        );
+    }
+
+    // The report's calibration table has its row, with its accuracy.
+    let summary = ModelSummary::of(&back);
+    assert_eq!(summary.mi2_cv_accuracy, Some(mi2.cv_accuracy));
+    assert_eq!(summary.mi_cv_accuracy, None);
+    let log = SessionLog {
+        task: "WipeSpill".into(),
+        start_us: 0,
+        end_us: 1,
+        solved: false,
+        records: Vec::new(),
+        decisions: Vec::new(),
+        skills: Vec::new(),
+        goal_atoms: Vec::new(),
+        resumed_after_steps: 0,
+        models: summary,
+    };
+    let md = report::markdown(&log, &report::metrics(&log));
+    let row = format!(
+        "| MI 2-class ({}) | 4-fold CV accuracy over 24 trials | {:.0}% |",
+        cfg.mi_method,
+        mi2.cv_accuracy * 100.0
+    );
+    assert!(md.contains(&row), "{md}");
+}
+
+#[test]
+fn the_simulated_participant_steers_the_cursor_to_its_target() {
+    use noir_protocol::stimulus::MiCue;
+
+    use super::participant::{axis_cue, plane_cue};
+
+    assert_eq!(axis_cue(0.30, 0.50, 0.01), Some(MiCue::Right));
+    assert_eq!(axis_cue(0.50, 0.30, 0.01), Some(MiCue::Left));
+    assert_eq!(axis_cue(0.505, 0.50, 0.01), None, "close enough: clench");
+    // The larger gap first; y grows down the image (legs), shrinks by rest.
+    assert_eq!(plane_cue([0.5, 0.5], [0.6, 0.55], 0.01), Some(MiCue::Right));
+    assert_eq!(plane_cue([0.5, 0.5], [0.52, 0.7], 0.01), Some(MiCue::Legs));
+    assert_eq!(plane_cue([0.5, 0.5], [0.52, 0.3], 0.01), Some(MiCue::Rest));
+    assert_eq!(plane_cue([0.5, 0.5], [0.505, 0.495], 0.01), None);
+    // Walking the plane by what it imagines (each a sure step) ends at the target.
+    let (step, target) = (0.02, [0.23, 0.71]);
+    let mut at = [0.5, 0.5];
+    let mut n = 0;
+    while let Some(cue) = plane_cue(at, target, step * 0.5) {
+        let (dx, dy) = noir_stimulus::cursor::plane_step(&[(cue, 1.0)], step);
+        at = [at[0] + dx, at[1] + dy];
+        n += 1;
+        assert!(n < 100, "does not converge: {at:?}");
+    }
+    assert!((at[0] - target[0]).abs() <= 0.01 && (at[1] - target[1]).abs() <= 0.01);
+    // 0.27 across and 0.21 down, each walked to within half a step.
+    assert_eq!(n, 13 + 10);
+}

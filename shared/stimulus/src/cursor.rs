@@ -1,7 +1,7 @@
 //! The cursor over the scene image: along x, then y, then z by 2-way MI (NOIR), or continuously
 //! in the image plane and then z (NOIR 2.0). Positions are fractions in [0, 1].
 
-use noir_protocol::stimulus::{CursorAxis, CursorPosition};
+use noir_protocol::stimulus::{CursorAxis, CursorPosition, MiCue};
 
 /// The cursor's state; every move is clamped to the workspace.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,6 +52,38 @@ impl Cursor {
     }
 }
 
+/// Where each MI class moves the cursor in the image plane (NOIR 2.0), as (dx, dy) with y down
+/// the image: left hand -x, right hand +x, legs +y, rest -y.
+pub fn plane_direction(cue: MiCue) -> (f64, f64) {
+    match cue {
+        MiCue::Left => (-1.0, 0.0),
+        MiCue::Right => (1.0, 0.0),
+        MiCue::Legs => (0.0, 1.0),
+        MiCue::Rest => (0.0, -1.0),
+    }
+}
+
+/// One planar step from 4-class MI probabilities: `step` times the expected direction (the
+/// probability-weighted sum of [`plane_direction`]), so the cursor moves in proportion to the
+/// decoder's confidence: a sure decision moves `step`, an undecided one (equal probabilities)
+/// not at all. Non-finite or negative probabilities count as 0; the result is never longer
+/// than `step`.
+pub fn plane_step(probabilities: &[(MiCue, f64)], step: f64) -> (f64, f64) {
+    let (mut dx, mut dy, mut total) = (0.0, 0.0, 0.0);
+    for &(cue, p) in probabilities {
+        let p = if p.is_finite() { p.max(0.0) } else { 0.0 };
+        let (ux, uy) = plane_direction(cue);
+        dx += p * ux;
+        dy += p * uy;
+        total += p;
+    }
+    if total <= 0.0 || !step.is_finite() {
+        return (0.0, 0.0);
+    }
+    // Probabilities that do not sum to 1 (a subset of the classes) are taken as their share.
+    (step * dx / total, step * dy / total)
+}
+
 fn finite_or_zero(v: f64) -> f64 {
     if v.is_finite() { v } else { 0.0 }
 }
@@ -91,6 +123,34 @@ mod tests {
         c.step(1.0, 1.0, 5.0);
         assert_eq!(c.position.z, 1.0, "clamped");
         assert!(!c.next_axis());
+    }
+
+    #[test]
+    fn a_planar_step_is_the_expected_direction() {
+        let close =
+            |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs() < 1e-12 && (a.1 - b.1).abs() < 1e-12;
+        // Sure: the full step along the class's direction.
+        assert!(close(plane_step(&[(MiCue::Right, 1.0)], 0.02), (0.02, 0.0)));
+        assert!(close(plane_step(&[(MiCue::Legs, 1.0)], 0.02), (0.0, 0.02)));
+        // Confident right, the rest spread evenly: right, shortened, no drift in y.
+        let p = [
+            (MiCue::Left, 0.1),
+            (MiCue::Right, 0.7),
+            (MiCue::Legs, 0.1),
+            (MiCue::Rest, 0.1),
+        ];
+        assert!(close(plane_step(&p, 0.02), (0.012, 0.0)));
+        // Between rest and left: up and to the left.
+        let p = [(MiCue::Left, 0.5), (MiCue::Rest, 0.5)];
+        assert!(close(plane_step(&p, 0.1), (-0.05, -0.05)));
+        // Undecided, empty or broken: no move.
+        let even = MiCue::ALL.map(|c| (c, 0.25));
+        assert!(close(plane_step(&even, 0.02), (0.0, 0.0)));
+        assert_eq!(plane_step(&[], 0.02), (0.0, 0.0));
+        assert_eq!(plane_step(&[(MiCue::Left, f64::NAN)], 0.02), (0.0, 0.0));
+        // Never longer than the step.
+        let (dx, dy) = plane_step(&[(MiCue::Left, 3.0), (MiCue::Legs, 1.0)], 0.02);
+        assert!(dx.hypot(dy) <= 0.02 + 1e-12);
     }
 
     #[test]
