@@ -4,7 +4,8 @@
 //! simulated brain signals through the real page, decoders and simulated robot, with one wrong
 //! selection rejected by clench and one running skill stopped by clench. The goal holds, every stage is in the XDF
 //! recording, the report is complete, and the fitted models are stored. Then, with those
-//! models: WipeSpill resumed from the journal of a killed run, and the Tiago's TrashDisposal.
+//! models: WipeSpill resumed from the journal of a killed run (its cursor in NOIR 2.0's planar
+//! mode), and the Tiago's TrashDisposal.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
@@ -12,6 +13,7 @@ use std::time::Duration;
 
 use noir_e2e::{TEST_TOKEN, init_test_logging, workspace_root};
 use noir_server::Config;
+use noir_server::config::CursorMode;
 use noir_server::recording::xdf::{XdfValues, read_xdf};
 use noir_server::session::demo::{DemoOptions, DemoParticipant, run_demo};
 
@@ -194,9 +196,10 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
         clench_during: None,
         ..opts
     };
-    let outcome = run_demo(quick_config(&models_dir), &opts, |_, _| {})
-        .await
-        .unwrap();
+    // It chooses its positions as NOIR 2.0 does: 4-class MI in the image plane, then z.
+    let mut planar = quick_config(&models_dir);
+    planar.session.cursor_mode = CursorMode::Planar;
+    let outcome = run_demo(planar, &opts, |_, _| {}).await.unwrap();
     assert!(outcome.solved, "the resumed session: {:?}", outcome.failure);
     let md = std::fs::read_to_string(&outcome.report_md).unwrap();
     assert!(md.contains("Resumed from the journal after step 1"), "{md}");
@@ -204,6 +207,7 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
         md.contains("| WipeSpill | yes | 2 |"),
         "the resumed run did the last two steps"
     );
+    assert!(md.contains("| plane |"), "no planar cursor decisions: {md}");
 
     // A Tiago task with the same participant: the camera over the floor plan, drive to the can,
     // pick it, drive to the trash can, drop it in.

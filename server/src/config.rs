@@ -50,7 +50,8 @@ pub struct SessionConfig {
     /// image plane at once, then z).
     pub cursor_mode: CursorMode,
     /// Cursor: one MI decision per window, s; the step it moves, as a fraction of the image
-    /// (x, y) or of the workspace height (z); most steps along one axis (or in the plane).
+    /// (x, y) or of the workspace height (z); most steps along one axis (twice as many in the
+    /// plane).
     pub cursor_window_s: f64,
     pub cursor_step: f64,
     pub cursor_max_steps: u32,

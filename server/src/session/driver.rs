@@ -129,6 +129,24 @@ pub struct SessionLog {
     pub models: ModelSummary,
 }
 
+impl SessionLog {
+    /// A session of `task` starting at `start_us`, with nothing done yet.
+    pub fn new(task: &str, start_us: i64, models: ModelSummary) -> Self {
+        SessionLog {
+            task: task.to_owned(),
+            start_us,
+            end_us: start_us,
+            solved: false,
+            records: Vec::new(),
+            decisions: Vec::new(),
+            skills: Vec::new(),
+            goal_atoms: Vec::new(),
+            resumed_after_steps: 0,
+            models,
+        }
+    }
+}
+
 /// The calibrations the session used.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ModelSummary {
@@ -282,18 +300,7 @@ impl Runner {
             ..super::new_status(&task.name, "idle", String::new(), now)
         };
         Ok(Runner {
-            log: SessionLog {
-                task: task.name.clone(),
-                start_us: now,
-                end_us: now,
-                solved: false,
-                records: Vec::new(),
-                decisions: Vec::new(),
-                skills: Vec::new(),
-                goal_atoms: Vec::new(),
-                resumed_after_steps: 0,
-                models: summary,
-            },
+            log: SessionLog::new(&task.name, now, summary),
             hub,
             stimulus,
             live,

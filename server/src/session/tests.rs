@@ -354,18 +354,7 @@ fn the_cursors_two_class_calibration_is_fitted_reported_stored_and_reused() {
     let summary = ModelSummary::of(&back);
     assert_eq!(summary.mi2_cv_accuracy, Some(mi2.cv_accuracy));
     assert_eq!(summary.mi_cv_accuracy, None);
-    let log = SessionLog {
-        task: "WipeSpill".into(),
-        start_us: 0,
-        end_us: 1,
-        solved: false,
-        records: Vec::new(),
-        decisions: Vec::new(),
-        skills: Vec::new(),
-        goal_atoms: Vec::new(),
-        resumed_after_steps: 0,
-        models: summary,
-    };
+    let log = SessionLog::new("WipeSpill", 0, summary);
     let md = report::markdown(&log, &report::metrics(&log));
     let row = format!(
         "| MI 2-class ({}) | 4-fold CV accuracy over 24 trials | {:.0}% |",
