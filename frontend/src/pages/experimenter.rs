@@ -292,6 +292,13 @@ pub fn ExperimenterPage() -> impl IntoView {
                     trials_per_class: 5,
                     seed: js_sys::Math::random().to_bits(),
                 })>"MI calibration (4 × 5 per class)"</button>
+                // The cursor's left vs right hand model.
+                <button id="mi2-calibration" on:click=command(ControlCommand::RunMiCalibration {
+                    classes: vec![MiCue::Left, MiCue::Right],
+                    n_blocks: 4,
+                    trials_per_class: 5,
+                    seed: js_sys::Math::random().to_bits(),
+                })>"MI 2-class calibration (4 × 5 per class)"</button>
                 <button id="emg-calibration" on:click=command(ControlCommand::RunEmgCalibration)>"EMG calibration"</button>
             </section>
             <section class="clients">
