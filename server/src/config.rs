@@ -41,6 +41,14 @@ pub struct SessionConfig {
     pub flicker_mode: noir_protocol::stimulus::FlickerMode,
     /// SSVEP decision window (the flicker's length), s.
     pub ssvep_window_s: f64,
+    /// How the "what" stage ranks the flickering objects: `cca` (the paper, no calibration),
+    /// `trca` or `etrca` (ensemble TRCA; both need the SSVEP calibration).
+    pub ssvep_method: SsvepMethod,
+    /// SSVEP calibration: flickers per frequency (blocks of one flicker per frequency).
+    pub ssvep_calibration_trials_per_freq: u32,
+    /// Each calibration flicker's length, s (absent: `ssvep_window_s`).
+    #[serde(default)]
+    pub ssvep_calibration_window_s: Option<f64>,
     /// Task-time MI: instruction shown first, s; then the window (after the fixed 2 s delay), s.
     pub mi_instruction_s: f64,
     pub mi_window_s: f64,
@@ -81,6 +89,37 @@ pub struct SessionConfig {
     /// unattended `noir demo` turns it off).
     pub pause_without_experimenter: bool,
 }
+
+/// `[session] ssvep_method`: the what-stage's SSVEP decoder.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SsvepMethod {
+    /// Canonical correlation with sin/cos references (the NOIR paper's).
+    #[default]
+    Cca,
+    /// TRCA, each class's own spatial filter, from the participant's SSVEP calibration.
+    Trca,
+    /// Ensemble TRCA: every class's filter at once.
+    Etrca,
+}
+
+impl SsvepMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cca => "cca",
+            Self::Trca => "trca",
+            Self::Etrca => "etrca",
+        }
+    }
+
+    /// Needs the SSVEP calibration's fitted model.
+    pub fn is_calibrated(self) -> bool {
+        matches!(self, Self::Trca | Self::Etrca)
+    }
+}
+
+/// Fewest SSVEP calibration trials per frequency: one per cross-validation fold.
+pub const MIN_SSVEP_CALIBRATION_TRIALS: u32 = 4;
 
 /// `[session] cursor_mode`: how positions are chosen.
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
@@ -292,6 +331,24 @@ impl SessionConfig {
             if !(v.is_finite() && v >= min && v <= 60.0) {
                 return Err((key(k), format!("{v} s is outside {min}..=60 s")));
             }
+        }
+        if let Some(v) = self.ssvep_calibration_window_s {
+            if !(v.is_finite() && (1.2..=60.0).contains(&v)) {
+                return Err((
+                    key("ssvep_calibration_window_s"),
+                    format!("{v} s is outside 1.2..=60 s"),
+                ));
+            }
+        }
+        if self.ssvep_calibration_trials_per_freq < MIN_SSVEP_CALIBRATION_TRIALS {
+            return Err((
+                key("ssvep_calibration_trials_per_freq"),
+                format!(
+                    "{} trials: at least {MIN_SSVEP_CALIBRATION_TRIALS} are needed (one per fold \
+                     of the 4-fold cross-validation)",
+                    self.ssvep_calibration_trials_per_freq
+                ),
+            ));
         }
         if self.calibration_record_s > self.calibration_cue_s {
             return Err((
@@ -734,6 +791,48 @@ mod tests {
                 .to_string();
             assert!(line.contains(key), "{var}={value}: {line}");
             assert!(!line.contains('\n'), "{line}");
+        }
+    }
+
+    #[test]
+    fn ssvep_method_and_its_calibration_are_checked() {
+        let c = Config::embedded().unwrap();
+        assert_eq!(c.session.ssvep_method, SsvepMethod::Cca);
+        assert_eq!(c.session.ssvep_calibration_trials_per_freq, 6);
+        assert_eq!(c.session.ssvep_calibration_window_s, None);
+        let trca = Config::load(
+            None,
+            env(&[
+                ("NOIR_SESSION__SSVEP_METHOD", "etrca"),
+                ("NOIR_SESSION__SSVEP_CALIBRATION_WINDOW_S", "4.5"),
+            ]),
+        )
+        .unwrap();
+        assert_eq!(trca.session.ssvep_method, SsvepMethod::Etrca);
+        assert!(trca.session.ssvep_method.is_calibrated());
+        assert_eq!(trca.session.ssvep_calibration_window_s, Some(4.5));
+        for (var, value, key, why) in [
+            (
+                "NOIR_SESSION__SSVEP_METHOD",
+                "fbcca",
+                "`session.ssvep_method`",
+                "trca",
+            ),
+            (
+                "NOIR_SESSION__SSVEP_CALIBRATION_TRIALS_PER_FREQ",
+                "3",
+                "`session.ssvep_calibration_trials_per_freq`",
+                "at least 4",
+            ),
+            (
+                "NOIR_SESSION__SSVEP_CALIBRATION_WINDOW_S",
+                "0.8",
+                "`session.ssvep_calibration_window_s`",
+                "outside 1.2..=60 s",
+            ),
+        ] {
+            let e = Config::load(None, env(&[(var, value)])).unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains(why), "{var}={value}: {e}");
         }
     }
 

@@ -1,5 +1,6 @@
 //! The live SSVEP decoder: when a flicker run ends, CCA (the paper's decoder) over the EEG
-//! recorded while it was on screen ranks its targets by canonical correlation. The result goes
+//! recorded while it was on screen ranks its targets by canonical correlation (or, with a
+//! participant's SSVEP calibration, TRCA by template correlation: [`decode_with`]). The result goes
 //! into the session's recording (stream `noir-ssvep`) and onto the dashboard's log.
 //!
 //! The session loop (what / how / where) will call [`decode`] itself; until then every
@@ -9,6 +10,7 @@ use std::sync::{Arc, Weak};
 use std::time::{Duration, Instant};
 
 use noir_decode::channels;
+use noir_decode::FittedTrca;
 use noir_decode::ssvep::{CcaConfig, CcaPlan};
 use noir_protocol::LogLevel;
 use serde::Serialize;
@@ -48,7 +50,7 @@ pub struct SsvepDecision {
     pub window_start_us: i64,
     pub window_s: f64,
     pub freqs_hz: Vec<f64>,
-    /// Canonical correlation per target, in target order.
+    /// Canonical (CCA) or template (TRCA) correlation per target, in target order.
     pub rho: Vec<f64>,
     /// Targets best first.
     pub ranked: Vec<usize>,
@@ -70,6 +72,8 @@ pub enum SsvepError {
     Window { reason: String },
     #[error("CCA: {reason}")]
     Cca { reason: String },
+    #[error("TRCA: {reason}")]
+    Trca { reason: String },
 }
 
 /// Parse a completed flicker run from its recorded JSON (`StimulusLog` run), if it is one.
@@ -91,6 +95,143 @@ pub fn completed_flicker(run: &serde_json::Value) -> Option<FlickerWindow> {
     })
 }
 
+/// A flicker's EEG from one visual latency after its first frame to its end, on the picked
+/// channels, channel-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlickerEeg {
+    pub start_us: i64,
+    pub window_s: f64,
+    pub sfreq_hz: f64,
+    /// Names of the picked channels, in `data`'s order.
+    pub channels: Vec<String>,
+    pub n_samples: usize,
+    /// `(channels, n_samples)`, channel-major.
+    pub data: Vec<f64>,
+}
+
+/// Which channels a window is read from.
+#[derive(Debug, Clone, Copy)]
+pub enum Channels<'a> {
+    /// These sites, the occipital ones when none of them are there (CCA, calibration).
+    AnyOf(&'a [String]),
+    /// Exactly these, every one (a fitted model's).
+    All(&'a [String]),
+}
+
+/// The EEG of `flicker` (see [`FlickerEeg`]).
+pub fn flicker_eeg(
+    eeg: &EegStream,
+    flicker: &FlickerWindow,
+    channels: Channels<'_>,
+) -> Result<FlickerEeg, SsvepError> {
+    let info = eeg.info().ok_or(SsvepError::NoStream)?;
+    let start_us = flicker.onset_us + (LATENCY_S * 1e6) as i64;
+    let window_s = (flicker.end_us - start_us) as f64 * 1e-6;
+    if window_s < MIN_WINDOW_S {
+        return Err(SsvepError::TooShort { window_s });
+    }
+    let (names, exact) = match channels {
+        Channels::AnyOf(names) => (names, false),
+        Channels::All(names) => (names, true),
+    };
+    let wanted: Vec<&str> = names.iter().map(String::as_str).collect();
+    let picked = if exact {
+        channels::pick(&info.ch_names, &wanted)
+    } else {
+        channels::pick_any(&info.ch_names, &wanted)
+            .or_else(|_| channels::pick_any(&info.ch_names, channels::OCCIPITAL))
+    }
+    .map_err(|e| SsvepError::Channels {
+        wanted: names.to_vec(),
+        reason: e.to_string(),
+    })?;
+    let window = eeg
+        .window(start_us, window_s)
+        .map_err(|e| SsvepError::Window {
+            reason: e.to_string(),
+        })?;
+    let n = window.data.len() / info.ch_names.len().max(1);
+    let data: Vec<f64> = picked
+        .iter()
+        .flat_map(|&c| window.data[c * n..(c + 1) * n].iter().copied())
+        .collect();
+    Ok(FlickerEeg {
+        start_us,
+        window_s,
+        sfreq_hz: info.sfreq_hz,
+        channels: picked.iter().map(|&c| info.ch_names[c].clone()).collect(),
+        n_samples: n,
+        data,
+    })
+}
+
+/// A participant's calibrated TRCA decoder (`session::models::SsvepModel::decoder`).
+#[derive(Debug, Clone, Copy)]
+pub struct Trca<'a> {
+    pub model: &'a FittedTrca,
+    /// Presented frequency of each of the model's classes, Hz.
+    pub presented_hz: &'a [f64],
+    /// The channels the model reads, in its order.
+    pub channels: &'a [String],
+    /// Ensemble TRCA (every class's filter) rather than each class's own.
+    pub ensemble: bool,
+}
+
+/// A flicker frequency and a calibrated class are the same when this close, Hz (both are what
+/// the page presented, so only rounding separates them).
+const SAME_FREQ_HZ: f64 = 0.05;
+
+impl Trca<'_> {
+    pub fn name(&self) -> &'static str {
+        if self.ensemble { "etrca" } else { "trca" }
+    }
+
+    /// Score of each of `freqs_hz`'s targets: the TRCA correlation of its frequency's class,
+    /// over the first part of `eeg` as long as the calibration's windows (or all of it when
+    /// shorter).
+    pub fn scores(&self, eeg: &FlickerEeg, freqs_hz: &[f64]) -> Result<Vec<f64>, SsvepError> {
+        let err = |reason: String| SsvepError::Trca { reason };
+        let fitted_hz = self.model.config.sfreq_hz;
+        if (fitted_hz - eeg.sfreq_hz).abs() > 1e-6 {
+            return Err(err(format!(
+                "the model was fitted at {fitted_hz} Hz, the EEG has {} Hz",
+                eeg.sfreq_hz
+            )));
+        }
+        let classes = freqs_hz
+            .iter()
+            .map(|f| {
+                self.presented_hz
+                    .iter()
+                    .position(|p| (p - f).abs() <= SAME_FREQ_HZ)
+                    .ok_or_else(|| {
+                        err(format!(
+                            "{f} Hz was not calibrated (the model knows {:?} Hz)",
+                            self.presented_hz
+                        ))
+                    })
+            })
+            .collect::<Result<Vec<usize>, _>>()?;
+        let n = eeg.n_samples.min(self.model.n_samples);
+        let window: Vec<f64> = eeg
+            .data
+            .chunks(eeg.n_samples.max(1))
+            .flat_map(|channel| channel[..n].iter().copied())
+            .collect();
+        let cut;
+        let model = if n < self.model.n_samples {
+            cut = self.model.truncated(n);
+            &cut
+        } else {
+            self.model
+        };
+        let scores = model
+            .scores(&window, self.ensemble)
+            .map_err(|e| err(e.to_string()))?;
+        Ok(classes.iter().map(|&c| scores[c]).collect())
+    }
+}
+
 /// CCA over the flicker's EEG on the configured SSVEP channels (by site name; the occipital
 /// sites when none of them are there).
 pub fn decode(
@@ -99,58 +240,58 @@ pub fn decode(
     ssvep_channels: &[String],
     line_hz: f64,
 ) -> Result<SsvepDecision, SsvepError> {
-    let info = eeg.info().ok_or(SsvepError::NoStream)?;
-    let start_us = flicker.onset_us + (LATENCY_S * 1e6) as i64;
-    let window_s = (flicker.end_us - start_us) as f64 * 1e-6;
-    if window_s < MIN_WINDOW_S {
-        return Err(SsvepError::TooShort { window_s });
-    }
-    let wanted: Vec<&str> = ssvep_channels.iter().map(String::as_str).collect();
-    let picked = channels::pick_any(&info.ch_names, &wanted)
-        .or_else(|_| channels::pick_any(&info.ch_names, channels::OCCIPITAL))
-        .map_err(|e| SsvepError::Channels {
-            wanted: ssvep_channels.to_vec(),
-            reason: e.to_string(),
-        })?;
-    let window = eeg
-        .window(start_us, window_s)
-        .map_err(|e| SsvepError::Window {
-            reason: e.to_string(),
-        })?;
-    let n = window.data.len() / info.ch_names.len().max(1);
-    let plan = CcaPlan::new(
-        CcaConfig {
-            freqs_hz: flicker.freqs_hz.clone(),
-            n_harmonics: 2,
-            sfreq_hz: info.sfreq_hz,
-            line_hz: Some(line_hz),
-            notch_q: 30.0,
-        },
-        n,
-    )
-    .map_err(|e| SsvepError::Cca {
-        reason: e.to_string(),
-    })?;
-    let data: Vec<f64> = picked
-        .iter()
-        .flat_map(|&c| window.data[c * n..(c + 1) * n].iter().copied())
-        .collect();
-    let rho = plan
-        .correlations(&data, picked.len())
-        .map_err(|e| SsvepError::Cca {
-            reason: e.to_string(),
-        })?;
+    decode_with(eeg, flicker, ssvep_channels, line_hz, None)
+}
+
+/// [`decode`] by `trca` when given (the participant's calibrated model, on its own channels),
+/// by CCA otherwise.
+pub fn decode_with(
+    eeg: &EegStream,
+    flicker: &FlickerWindow,
+    ssvep_channels: &[String],
+    line_hz: f64,
+    trca: Option<Trca<'_>>,
+) -> Result<SsvepDecision, SsvepError> {
+    let (decoder, x, rho) = match trca {
+        Some(t) => {
+            let x = flicker_eeg(eeg, flicker, Channels::All(t.channels))?;
+            let rho = t.scores(&x, &flicker.freqs_hz)?;
+            (t.name(), x, rho)
+        }
+        None => {
+            let x = flicker_eeg(eeg, flicker, Channels::AnyOf(ssvep_channels))?;
+            let plan = CcaPlan::new(
+                CcaConfig {
+                    freqs_hz: flicker.freqs_hz.clone(),
+                    n_harmonics: 2,
+                    sfreq_hz: x.sfreq_hz,
+                    line_hz: Some(line_hz),
+                    notch_q: 30.0,
+                },
+                x.n_samples,
+            )
+            .map_err(|e| SsvepError::Cca {
+                reason: e.to_string(),
+            })?;
+            let rho = plan
+                .correlations(&x.data, x.channels.len())
+                .map_err(|e| SsvepError::Cca {
+                    reason: e.to_string(),
+                })?;
+            ("cca", x, rho)
+        }
+    };
     let mut ranked: Vec<usize> = (0..rho.len()).collect();
     ranked.sort_by(|&a, &b| rho[b].total_cmp(&rho[a]));
     Ok(SsvepDecision {
-        decoder: "cca",
+        decoder,
         run_id: flicker.run_id,
-        window_start_us: start_us,
-        window_s,
+        window_start_us: x.start_us,
+        window_s: x.window_s,
         freqs_hz: flicker.freqs_hz.clone(),
         rho,
         ranked,
-        channels: picked.iter().map(|&c| info.ch_names[c].clone()).collect(),
+        channels: x.channels,
     })
 }
 
@@ -196,7 +337,12 @@ pub fn decode_in_background(
 /// One dashboard line: the winner and the runner-up.
 fn summary(d: &SsvepDecision) -> String {
     let part = |i: usize| format!("target {i} ({} Hz) rho {:.2}", d.freqs_hz[i], d.rho[i]);
-    let mut text = format!("SSVEP (CCA over {:.1} s, run {}): ", d.window_s, d.run_id);
+    let mut text = format!(
+        "SSVEP ({} over {:.1} s, run {}): ",
+        d.decoder.to_uppercase(),
+        d.window_s,
+        d.run_id
+    );
     if let Some(&best) = d.ranked.first() {
         text.push_str(&format!("{} first", part(best)));
     }

@@ -158,6 +158,10 @@ pub struct ModelSummary {
     pub mi2_trials: Option<usize>,
     pub mi2_method: Option<String>,
     pub emg_margin: Option<f64>,
+    /// The what-stage's TRCA, when `[session] ssvep_method` used one.
+    pub ssvep_method: Option<String>,
+    pub ssvep_cv_accuracy: Option<f64>,
+    pub ssvep_trials: Option<usize>,
 }
 
 impl ModelSummary {
@@ -172,7 +176,18 @@ impl ModelSummary {
             mi2_trials: models.mi2.as_ref().map(|m| m.n_trials),
             mi2_method: models.mi2.as_ref().map(method),
             emg_margin: models.emg.as_ref().map(|m| m.margin),
+            ..ModelSummary::default()
         }
+    }
+
+    /// With the SSVEP model `method` decodes by (none for CCA).
+    pub fn with_ssvep(mut self, models: &Models, method: crate::config::SsvepMethod) -> Self {
+        if let Some(m) = models.ssvep.as_ref().filter(|_| method.is_calibrated()) {
+            self.ssvep_method = Some(method.name().to_owned());
+            self.ssvep_cv_accuracy = m.cv_accuracy(method);
+            self.ssvep_trials = Some(m.n_trials);
+        }
+        self
     }
 }
 
@@ -292,7 +307,7 @@ impl Runner {
             max_alternatives: cfg.max_alternatives,
         })
         .map_err(|e| fail(e.to_string()))?;
-        let summary = ModelSummary::of(&models);
+        let summary = ModelSummary::of(&models).with_ssvep(&models, cfg.ssvep_method);
         let now = hub.now_us();
         let status = SessionStatus {
             mi_cv_accuracy: summary.mi_cv_accuracy,
@@ -772,17 +787,20 @@ impl Runner {
             return Ok(Event::ObjectsRanked { ranked: Vec::new() });
         };
         wait_for_eeg(self.live.eeg(), window.end_us, EEG_WAIT).await;
-        match ssvep::decode(
+        let trca = self.models.ssvep.as_ref();
+        match ssvep::decode_with(
             self.live.eeg(),
             &window,
             &self.eeg_cfg.ssvep_channels,
             self.eeg_cfg.line_hz,
+            trca.and_then(|m| m.decoder(self.cfg.ssvep_method)),
         ) {
             Ok(d) => {
                 self.failures = 0;
                 // live::ssvep records every completed flicker's decision already.
                 self.info(format!(
-                    "session what: CCA ranks {} (rho {})",
+                    "session what: {} ranks {} (rho {})",
+                    d.decoder.to_uppercase(),
                     d.ranked
                         .iter()
                         .map(|&i| short(&objects[i].object_id).to_owned())
@@ -1600,7 +1618,7 @@ fn cursor_labels(options: &[MiCue]) -> Vec<String> {
 }
 
 /// The flicker a completed run showed.
-fn flicker_window(run: &RunRecord) -> Option<FlickerWindow> {
+pub(super) fn flicker_window(run: &RunRecord) -> Option<FlickerWindow> {
     let f = run.flicker.as_ref()?;
     matches!(run.outcome, RunOutcome::Completed { .. }).then(|| FlickerWindow {
         run_id: run.run_id,

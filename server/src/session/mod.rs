@@ -1,5 +1,5 @@
-//! The session a lab runs: calibration (EMG, 4-class MI, the cursor's 2-class MI) with its
-//! accuracy, then the what / how /
+//! The session a lab runs: calibration (EMG, 4-class MI, the cursor's 2-class MI, SSVEP for
+//! TRCA when configured) with its accuracy, then the what / how /
 //! where / confirm loop ([`driver::Runner`]) on the simulated robot until the task's BDDL goal
 //! holds, then the metrics report ([`report`]). `noir demo` ([`demo`]) runs all of it with a
 //! simulated participant who follows the task's reference solution.
@@ -21,10 +21,13 @@ use noir_protocol::LogLevel;
 use noir_protocol::stimulus::MiCue;
 use noir_stimulus::schedule::{self, MiCalibration};
 
-use self::models::{CalibrationError, EmgModel, MiModel, wait_for_eeg};
+use noir_protocol::stimulus::Screen;
+
+use self::models::{CalibrationError, EmgModel, MiModel, SsvepModel, wait_for_eeg};
 use crate::acquisition::sim::LiveIntent;
 use crate::config::{EegConfig, SessionConfig};
 use crate::live::Live;
+use crate::live::ssvep::{self, Channels};
 use crate::stimulus::{RunKind, RunOutcome, Stimulus};
 
 /// Why a calibration run gave no model.
@@ -38,8 +41,9 @@ pub enum RunError {
     Fit(#[from] CalibrationError),
 }
 
-/// Calibrate what `models` lacks, EMG first, then 4-class MI, then the cursor's 2-class MI (the
-/// `[session]` schedules); `simulated`: the simulated participant follows the cues.
+/// Calibrate what `models` lacks, EMG first, then 4-class MI, then the cursor's 2-class MI, then
+/// SSVEP when `[session] ssvep_method` is TRCA (a stored model of other frequencies is
+/// recalibrated); `simulated`: the simulated participant follows the cues.
 pub async fn calibrate_missing(
     models: &mut models::Models,
     live: &Live,
@@ -58,6 +62,10 @@ pub async fn calibrate_missing(
     if models.mi2.is_none() {
         let plan = MiPlan::two_class(cfg);
         models.mi2 = Some(calibrate_mi(live, stimulus, &plan, cfg, eeg, simulated, seed).await?);
+    }
+    let stale = models.ssvep.as_ref().is_some_and(|m| !m.fits(&cfg.freqs_hz));
+    if cfg.ssvep_method.is_calibrated() && (models.ssvep.is_none() || stale) {
+        models.ssvep = Some(calibrate_ssvep(live, stimulus, cfg, eeg, simulated).await?);
     }
     Ok(())
 }
@@ -325,6 +333,162 @@ pub async fn calibrate_mi(
         ),
     );
     Ok(model)
+}
+
+/// How long "Look at the ..." shows before each calibration flicker, s.
+const SSVEP_CUE_S: f64 = 1.5;
+
+/// The SSVEP calibration: `[session] ssvep_calibration_trials_per_freq` blocks of one flicker
+/// per frequency (the cued target rotating), each after "Look at the OBJECT", on the tabletop
+/// scene's first objects at `freqs_hz` (the what-stage's order, so each frequency keeps its
+/// phase); TRCA fitted on each flicker's window from one visual latency after its first frame,
+/// with its 4-fold cross-validated accuracy on the dashboard. The scene current before is made
+/// current again.
+pub async fn calibrate_ssvep(
+    live: &Live,
+    stimulus: &Arc<Stimulus>,
+    cfg: &SessionConfig,
+    eeg: &EegConfig,
+    simulated: bool,
+) -> Result<SsvepModel, RunError> {
+    let what = "SSVEP calibration";
+    let refused = |reason: String| RunError::Refused { what, reason };
+    let previous = stimulus.current_scene().map(|s| s.scene_id);
+    let scene = stimulus
+        .add_scene(&crate::stimulus::Tabletop)
+        .map_err(|e| refused(e.to_string()))?;
+    stimulus
+        .set_current_scene(scene.scene_id)
+        .map_err(|e| refused(e.to_string()))?;
+    let result = ssvep_trials(live, stimulus, cfg, eeg, simulated, &scene).await;
+    live.set_sim_intent(LiveIntent::default());
+    if let Some(id) = previous {
+        // The scene may have been evicted meanwhile; the session sets its own anyway.
+        let _ = stimulus.set_current_scene(id);
+    }
+    let (trials, presented_hz) = result?;
+    let model = models::fit_ssvep(&trials, &cfg.freqs_hz, &presented_hz, Some(eeg.line_hz))?;
+    let method = cfg.ssvep_method;
+    let accuracy = model.cv_accuracy(method).unwrap_or(model.cv_accuracy_trca);
+    show_calibration(
+        stimulus.hub(),
+        format!(
+            "{what}: {}-fold cross-validated accuracy {:.0}% ({})",
+            models::CV_FOLDS,
+            accuracy * 100.0,
+            method.name()
+        ),
+        None,
+    );
+    stimulus.hub().log(
+        LogLevel::Info,
+        format!(
+            "{what}: {} trials of {:.1} s, {}-fold cross-validated accuracy: TRCA {:.0}%, \
+             ensemble TRCA {:.0}% ({} is used)",
+            model.n_trials,
+            model.window_s,
+            models::CV_FOLDS,
+            model.cv_accuracy_trca * 100.0,
+            model.cv_accuracy_etrca * 100.0,
+            method.name()
+        ),
+    );
+    Ok(model)
+}
+
+/// Play the SSVEP calibration's trials: each flicker's EEG with its class, and the presented
+/// frequency of each class.
+async fn ssvep_trials(
+    live: &Live,
+    stimulus: &Arc<Stimulus>,
+    cfg: &SessionConfig,
+    eeg: &EegConfig,
+    simulated: bool,
+    scene: &noir_protocol::SceneInfo,
+) -> Result<(Vec<(usize, ssvep::FlickerEeg)>, Vec<f64>), RunError> {
+    let what = "SSVEP calibration";
+    let n = cfg.freqs_hz.len();
+    if scene.objects.len() < n {
+        return Err(RunError::Refused {
+            what,
+            reason: format!(
+                "{n} frequencies but the calibration scene has {} objects",
+                scene.objects.len()
+            ),
+        });
+    }
+    let window_s = cfg.ssvep_calibration_window_s.unwrap_or(cfg.ssvep_window_s);
+    let n_trials = cfg.ssvep_calibration_trials_per_freq as usize * n;
+    let hub = stimulus.hub();
+    let indices: Vec<u32> = (0..n as u32).collect();
+    let mut presented_hz = cfg.freqs_hz.clone();
+    let mut trials = Vec::with_capacity(n_trials);
+    for i in 0..n_trials {
+        // Block b cues target (j + b) mod n j-th: every target once per block, in turn first.
+        let class = (i % n + i / n) % n;
+        let label = &scene.objects[class].label;
+        // Cue, refresh measurement (about a second), flicker.
+        let ends = hub.now_us() + ((SSVEP_CUE_S + 1.2 + window_s) * 1e6) as i64;
+        show_calibration(
+            hub,
+            format!("{what}: trial {} of {n_trials}, look at the {label}", i + 1),
+            Some(ends),
+        );
+        let cue = schedule::Sequence {
+            steps: vec![schedule::Step {
+                offset_us: 0,
+                screen: Screen::Text {
+                    text: format!("Look at the {label}"),
+                },
+            }],
+            windows: Vec::new(),
+            total_us: (SSVEP_CUE_S * 1e6) as i64,
+        };
+        let kind = RunKind::Session {
+            what: "SSVEP calibration cue".into(),
+        };
+        let cue_run = stimulus
+            .start_sequence("calibration", kind, &cue)
+            .map_err(|reason| RunError::Refused { what, reason })?;
+        let record = stimulus.wait_run(cue_run).await;
+        if let Some(r) = record.filter(|r| !matches!(r.outcome, RunOutcome::Completed { .. })) {
+            return Err(RunError::Incomplete {
+                what,
+                outcome: format!("{:?}", r.outcome),
+            });
+        }
+        if simulated {
+            live.set_sim_intent(participant::looking_at(indices[class]));
+        }
+        let run_id = stimulus
+            .start_flicker(
+                "calibration",
+                Some(indices.clone()),
+                cfg.freqs_hz.clone(),
+                cfg.flicker_mode,
+                window_s,
+            )
+            .map_err(|reason| RunError::Refused { what, reason })?;
+        let record = stimulus.wait_run(run_id).await;
+        live.set_sim_intent(LiveIntent::default());
+        let Some(window) = record.as_ref().and_then(driver::flicker_window) else {
+            return Err(RunError::Incomplete {
+                what,
+                outcome: record.map_or("vanished from the log".into(), |r| {
+                    format!("{:?}", r.outcome)
+                }),
+            });
+        };
+        presented_hz.clone_from(&window.freqs_hz);
+        wait_for_eeg(live.eeg(), window.end_us, Duration::from_secs(5)).await;
+        let x = ssvep::flicker_eeg(live.eeg(), &window, Channels::AnyOf(&eeg.ssvep_channels))
+            .map_err(|e| CalibrationError::SsvepTrial {
+                index: i,
+                reason: e.to_string(),
+            })?;
+        trials.push((class, x));
+    }
+    Ok((trials, presented_hz))
 }
 
 #[cfg(test)]

@@ -1,15 +1,17 @@
 //! Calibrated decoders of one participant: fitted from a calibration run's trial windows on
-//! the live EEG, checked by 4-fold cross-validation (MI) or class margin (EMG), and stored as
-//! JSON so a later session reuses them.
+//! the live EEG, checked by 4-fold cross-validation (MI, SSVEP TRCA) or class margin (EMG), and
+//! stored as JSON so a later session reuses them.
 
 use std::path::{Path, PathBuf};
 
-use noir_decode::channels;
 use noir_decode::emg::FittedClench;
+use noir_decode::{FittedTrca, FoldError, TrcaConfig, TrcaError, channels, folds};
 use noir_decode::mi::{self, FittedMi, MiConfig, MiMethod};
 use noir_protocol::stimulus::MiCue;
 use serde::{Deserialize, Serialize};
 
+use crate::config::SsvepMethod;
+use crate::live::ssvep::{FlickerEeg, Trca};
 use crate::live::{EegStream, EegWindow};
 use crate::stimulus::TrialWindow;
 
@@ -28,6 +30,50 @@ pub struct MiModel {
     pub cv_accuracy: f64,
     pub n_trials: usize,
     pub window_s: f64,
+}
+
+/// A TRCA model from the SSVEP calibration, with what it was fitted on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SsvepModel {
+    /// `[session] freqs_hz` at calibration, in the model's class order.
+    pub freqs_hz: Vec<f64>,
+    /// What the page presented for each of them (a display's refresh rounds some), Hz.
+    pub presented_hz: Vec<f64>,
+    /// Channel names the model reads, in order.
+    pub channels: Vec<String>,
+    pub model: FittedTrca,
+    /// 4-fold cross-validated accuracy of plain TRCA and of ensemble TRCA.
+    pub cv_accuracy_trca: f64,
+    pub cv_accuracy_etrca: f64,
+    pub n_trials: usize,
+    /// Length of each trial's window (after the visual latency), s.
+    pub window_s: f64,
+}
+
+impl SsvepModel {
+    /// The decoder `method` asks for (`None`: CCA, no model).
+    pub fn decoder(&self, method: SsvepMethod) -> Option<Trca<'_>> {
+        method.is_calibrated().then_some(Trca {
+            model: &self.model,
+            presented_hz: &self.presented_hz,
+            channels: &self.channels,
+            ensemble: method == SsvepMethod::Etrca,
+        })
+    }
+
+    /// Cross-validated accuracy of `method` (`None` for CCA).
+    pub fn cv_accuracy(&self, method: SsvepMethod) -> Option<f64> {
+        match method {
+            SsvepMethod::Cca => None,
+            SsvepMethod::Trca => Some(self.cv_accuracy_trca),
+            SsvepMethod::Etrca => Some(self.cv_accuracy_etrca),
+        }
+    }
+
+    /// Calibrated on these frequencies, in this order (else the classes mean other targets).
+    pub fn fits(&self, freqs_hz: &[f64]) -> bool {
+        self.freqs_hz == freqs_hz
+    }
 }
 
 /// A clench detector with its calibration margin.
@@ -59,8 +105,20 @@ pub enum CalibrationError {
     Mi(mi::MiError),
     #[error("EMG: {0}")]
     Emg(noir_decode::emg::EmgError),
+    #[error("TRCA: {0}")]
+    Trca(TrcaError),
+    #[error("SSVEP cross-validation: {0}")]
+    Folds(FoldError),
+    #[error("SSVEP trial {index}: {reason}")]
+    SsvepTrial { index: usize, reason: String },
     #[error("{path}: {reason}")]
     File { path: PathBuf, reason: String },
+}
+
+impl From<TrcaError> for CalibrationError {
+    fn from(e: TrcaError) -> Self {
+        Self::Trca(e)
+    }
 }
 
 impl From<mi::MiError> for CalibrationError {
@@ -166,6 +224,84 @@ pub fn fit_mi(
     })
 }
 
+/// Fit TRCA on SSVEP calibration trials (`(class, EEG)`, class indexing `freqs_hz` and
+/// `presented_hz`) and cross-validate plain and ensemble TRCA over 4 folds. Trials are cut to
+/// the shortest (flickers end on a frame, so lengths differ by a sample or so).
+pub fn fit_ssvep(
+    trials: &[(usize, FlickerEeg)],
+    freqs_hz: &[f64],
+    presented_hz: &[f64],
+    line_hz: Option<f64>,
+) -> Result<SsvepModel, CalibrationError> {
+    let Some((_, first)) = trials.first() else {
+        return Err(CalibrationError::NoStream);
+    };
+    let n_samples = trials.iter().map(|(_, x)| x.n_samples).min().unwrap_or(0);
+    let n_channels = first.channels.len();
+    let mut data = Vec::with_capacity(trials.len());
+    let mut labels = Vec::with_capacity(trials.len());
+    for (index, (class, x)) in trials.iter().enumerate() {
+        if x.channels != first.channels || x.sfreq_hz != first.sfreq_hz {
+            return Err(CalibrationError::SsvepTrial {
+                index,
+                reason: format!(
+                    "channels {:?} at {} Hz, the first trial's {:?} at {} Hz",
+                    x.channels, x.sfreq_hz, first.channels, first.sfreq_hz
+                ),
+            });
+        }
+        if *class >= freqs_hz.len() || *class >= presented_hz.len() {
+            return Err(CalibrationError::SsvepTrial {
+                index,
+                reason: format!("class {class} has no frequency ({freqs_hz:?} Hz)"),
+            });
+        }
+        let cut: Vec<f64> = x
+            .data
+            .chunks(x.n_samples.max(1))
+            .flat_map(|channel| channel[..n_samples].iter().copied())
+            .collect();
+        data.push(cut);
+        labels.push(*class);
+    }
+    let config = TrcaConfig {
+        sfreq_hz: first.sfreq_hz,
+        line_hz,
+        notch_q: crate::eval::ssvep::NOTCH_Q,
+    };
+    let refs: Vec<&[f64]> = data.iter().map(Vec::as_slice).collect();
+    let fold_of = folds::assign(&labels, CV_FOLDS).map_err(CalibrationError::Folds)?;
+    let mut accuracy = [0.0; 2];
+    for (ensemble, acc) in [false, true].into_iter().zip(&mut accuracy) {
+        let cv = folds::out_of_fold(
+            &labels,
+            &fold_of,
+            CV_FOLDS,
+            |_, train| {
+                let trials: Vec<&[f64]> = train.iter().map(|&i| refs[i]).collect();
+                let labels: Vec<usize> = train.iter().map(|&i| labels[i]).collect();
+                FittedTrca::fit(config.clone(), &trials, &labels, n_channels, n_samples)
+            },
+            |model, trial| {
+                let scores = model.scores(refs[trial], ensemble)?;
+                Ok(crate::eval::argmax(&scores))
+            },
+        )?;
+        *acc = cv.accuracy;
+    }
+    let model = FittedTrca::fit(config, &refs, &labels, n_channels, n_samples)?;
+    Ok(SsvepModel {
+        freqs_hz: freqs_hz.to_vec(),
+        presented_hz: presented_hz.to_vec(),
+        channels: first.channels.clone(),
+        model,
+        cv_accuracy_trca: accuracy[0],
+        cv_accuracy_etrca: accuracy[1],
+        n_trials: data.len(),
+        window_s: n_samples as f64 / first.sfreq_hz,
+    })
+}
+
 /// Fit the clench detector on a completed EMG calibration run's windows (every channel: jaw
 /// EMG is broadband and reaches the whole cap, strongest at temporal and frontal sites).
 pub fn fit_emg(trials: &[Trial]) -> Result<EmgModel, CalibrationError> {
@@ -194,7 +330,7 @@ pub fn fit_emg(trials: &[Trial]) -> Result<EmgModel, CalibrationError> {
 }
 
 /// The stored models of one participant: `DIR/PARTICIPANT/mi.json` (4-class MI), `mi2.json`
-/// (the cursor's 2-class MI) and `emg.json`.
+/// (the cursor's 2-class MI), `emg.json` and `ssvep.json` (TRCA, when calibrated).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Models {
     pub mi: Option<MiModel>,
@@ -202,8 +338,11 @@ pub struct Models {
     /// classes of `mi`).
     pub mi2: Option<MiModel>,
     pub emg: Option<EmgModel>,
+    /// The what-stage's TRCA (only `[session] ssvep_method = "trca" | "etrca"` calibrates it).
+    pub ssvep: Option<SsvepModel>,
 }
 
+const SSVEP_FILE: &str = "ssvep.json";
 const MI_FILE: &str = "mi.json";
 const MI2_FILE: &str = "mi2.json";
 const EMG_FILE: &str = "emg.json";
@@ -248,7 +387,16 @@ impl Models {
         if let Some(m) = &emg {
             m.model.check_version()?;
         }
-        Ok(Models { mi, mi2, emg })
+        let ssvep: Option<SsvepModel> = read(base.join(SSVEP_FILE))?;
+        if let Some(m) = &ssvep {
+            m.model.check_version()?;
+        }
+        Ok(Models {
+            mi,
+            mi2,
+            emg,
+            ssvep,
+        })
     }
 
     /// Store the models there are (each written to a temporary file first, so a crash never
@@ -274,6 +422,9 @@ impl Models {
         }
         if let Some(emg) = &self.emg {
             write(EMG_FILE, serde_json::to_string_pretty(emg))?;
+        }
+        if let Some(ssvep) = &self.ssvep {
+            write(SSVEP_FILE, serde_json::to_string_pretty(ssvep))?;
         }
         Ok(())
     }

@@ -194,6 +194,14 @@ pub fn markdown(log: &SessionLog, m: &Metrics) -> String {
             pct(accuracy)
         );
     }
+    if let Some(method) = &mo.ssvep_method {
+        let _ = writeln!(
+            s,
+            "| SSVEP ({method}) | 4-fold CV accuracy over {} trials | {} |",
+            mo.ssvep_trials.map_or("–".into(), |n| n.to_string()),
+            pct(mo.ssvep_cv_accuracy)
+        );
+    }
     let _ = writeln!(
         s,
         "| EMG | clench / rest margin | {} |\n",

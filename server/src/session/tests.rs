@@ -392,3 +392,115 @@ fn the_simulated_participant_steers_the_cursor_to_its_target() {
     // 0.27 across and 0.21 down, each walked to within half a step.
     assert_eq!(n, 13 + 10);
 }
+
+/// The Kalunga fixture's trials (13 / 17 / 21 Hz, 4 each) as SSVEP calibration windows: 2 s from
+/// 0.5 s into each trial on the occipital channels.
+fn kalunga_trials() -> (
+    crate::recording::TrialSet,
+    Vec<(usize, crate::live::ssvep::FlickerEeg)>,
+) {
+    use noir_decode::channels::{OCCIPITAL, pick_any};
+
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/kalunga_s01_k1_12trials.npz");
+    let set = crate::recording::npz::read_trials(&path).unwrap();
+    let picked = pick_any(&set.ch_names, OCCIPITAL).unwrap();
+    let (start, len) = (128, 512);
+    let trials = (0..set.n_trials)
+        .map(|t| {
+            let x = crate::live::ssvep::FlickerEeg {
+                start_us: t as i64 * 10_000_000,
+                window_s: 2.0,
+                sfreq_hz: set.sfreq_hz,
+                channels: picked.iter().map(|&c| set.ch_names[c].clone()).collect(),
+                n_samples: len,
+                data: set.window(t, &picked, start, len),
+            };
+            (set.labels[t], x)
+        })
+        .collect();
+    (set, trials)
+}
+
+#[test]
+fn the_ssvep_calibration_is_fitted_cross_validated_stored_and_reused() {
+    use super::driver::{ModelSummary, SessionLog};
+    use super::models::{Models, fit_ssvep};
+    use super::report;
+    use crate::config::SsvepMethod;
+    use crate::eval::ssvep::{SsvepEvalOptions, SsvepMethod as EvalMethod};
+
+    let (set, trials) = kalunga_trials();
+    let line_hz = set.line_freq_hz();
+    // The page presents 17 Hz a little off (a refresh's rounding): the model keeps both.
+    let presented = [13.0, 17.02, 21.0];
+    let model = fit_ssvep(&trials, &set.freqs_hz, &presented, line_hz).unwrap();
+    assert_eq!((model.n_trials, model.window_s), (12, 2.0));
+    // The same folds and windows as `noir eval ssvep --method trca|etrca --window 2`.
+    for (method, got) in [
+        (EvalMethod::Trca, model.cv_accuracy_trca),
+        (EvalMethod::Etrca, model.cv_accuracy_etrca),
+    ] {
+        let eval = crate::eval::ssvep(&set, &SsvepEvalOptions::new(method, 2.0), &|_, _| {})
+            .unwrap();
+        assert_eq!(got, eval.accuracy, "{method}");
+    }
+    assert!(
+        model.cv_accuracy_etrca > 0.5,
+        "ensemble TRCA {} is near chance (1/3)",
+        model.cv_accuracy_etrca
+    );
+    // Too few trials of a class for 4 folds is an error naming the cross-validation.
+    let e = fit_ssvep(&trials[..9], &set.freqs_hz, &presented, line_hz)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("SSVEP cross-validation") && e.contains("4 folds"), "{e}");
+
+    // Stored as ssvep.json next to the others and read back as it was; it decides as before,
+    // per presented frequency in the flicker's order, also on a shorter window.
+    let dir = std::env::temp_dir().join(format!("noir-ssvep-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let models = Models {
+        ssvep: Some(model.clone()),
+        ..Models::default()
+    };
+    models.save(&dir, "P07").unwrap();
+    assert!(dir.join("P07/ssvep.json").is_file());
+    let back = Models::load(&dir, "P07").unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let reused = back.ssvep.as_ref().unwrap();
+    assert!(reused.fits(&[13.0, 17.0, 21.0]) && !reused.fits(&[13.0, 21.0, 17.0]));
+    assert!(model.decoder(SsvepMethod::Cca).is_none());
+    let (fresh, stored) = (
+        model.decoder(SsvepMethod::Etrca).unwrap(),
+        reused.decoder(SsvepMethod::Etrca).unwrap(),
+    );
+    let (class, x) = &trials[5];
+    let flicker = [21.0, 13.0, 17.02];
+    let a = fresh.scores(x, &flicker).unwrap();
+    let b = stored.scores(x, &flicker).unwrap();
+    assert!(a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-9), "{a:?} then {b:?}");
+    let full = fresh.scores(x, &presented).unwrap();
+    assert_eq!([a[1], a[2], a[0]], [full[0], full[1], full[2]]);
+    let mut short = x.clone();
+    short.n_samples = 384;
+    short.data = x.data.chunks(512).flat_map(|c| c[..384].to_vec()).collect();
+    assert_eq!(fresh.scores(&short, &presented).unwrap().len(), 3);
+    let best = (0..3).max_by(|&i, &j| full[i].total_cmp(&full[j])).unwrap();
+    assert_eq!(best, *class, "{full:?}");
+    let e = fresh.scores(x, &[13.0, 15.0]).unwrap_err().to_string();
+    assert!(e.contains("15 Hz was not calibrated"), "{e}");
+
+    // The report's calibration table has its row when the session decoded by it, not for CCA.
+    let summary = ModelSummary::of(&back).with_ssvep(&back, SsvepMethod::Trca);
+    let log = SessionLog::new("WipeSpill", 0, summary);
+    let md = report::markdown(&log, &report::metrics(&log));
+    let row = format!(
+        "| SSVEP (trca) | 4-fold CV accuracy over 12 trials | {:.0}% |",
+        model.cv_accuracy_trca * 100.0
+    );
+    assert!(md.contains(&row), "{md}");
+    let cca = ModelSummary::of(&back).with_ssvep(&back, SsvepMethod::Cca);
+    let log = SessionLog::new("WipeSpill", 0, cca);
+    assert!(!report::markdown(&log, &report::metrics(&log)).contains("| SSVEP"));
+}

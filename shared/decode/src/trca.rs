@@ -202,6 +202,27 @@ impl FittedTrca {
         Ok(())
     }
 
+    /// The model for windows of the first `n_samples` (at most the calibration's) of each
+    /// trial: the templates are cut, the filters kept. A decision may end before the
+    /// calibration's window did.
+    pub fn truncated(&self, n_samples: usize) -> Self {
+        let n = n_samples.min(self.n_samples);
+        let templates = self
+            .templates
+            .iter()
+            .map(|t| {
+                t.chunks(self.n_samples)
+                    .flat_map(|channel| channel[..n].iter().copied())
+                    .collect()
+            })
+            .collect();
+        Self {
+            n_samples: n,
+            templates,
+            ..self.clone()
+        }
+    }
+
     /// `(n_samples, n_filters)` projection of `x` on the given filters.
     fn project(&self, x: &DMatrix<f64>, classes: &[usize]) -> Vec<f64> {
         let mut out = Vec::with_capacity(self.n_samples * classes.len());
@@ -281,6 +302,20 @@ mod tests {
             serde_json::from_str(&serde_json::to_string(&model).unwrap()).unwrap();
         assert_eq!(back, model);
         back.check_version().unwrap();
+
+        // The first 150 samples of each window still decide, against templates cut as much.
+        let short = model.truncated(150);
+        assert_eq!((short.n_samples, short.templates[0].len()), (150, 4 * 150));
+        assert_eq!(short.templates[1][150..300], model.templates[1][200..350]);
+        for c in 0..3 {
+            let w: Vec<f64> = trial(c, 98)
+                .chunks(200)
+                .flat_map(|ch| ch[..150].iter().copied())
+                .collect();
+            let s = short.scores(&w, true).unwrap();
+            let best = (0..3).max_by(|&a, &b| s[a].total_cmp(&s[b])).unwrap();
+            assert_eq!(best, c, "class {c}, 150 samples: {s:?}");
+        }
 
         assert!(matches!(
             FittedTrca::fit(config.clone(), &trials[..5], &labels[..5], 4, 200),
