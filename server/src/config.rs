@@ -831,7 +831,9 @@ mod tests {
                 "outside 1.2..=60 s",
             ),
         ] {
-            let e = Config::load(None, env(&[(var, value)])).unwrap_err().to_string();
+            let e = Config::load(None, env(&[(var, value)]))
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(key) && e.contains(why), "{var}={value}: {e}");
         }
     }

@@ -9,8 +9,8 @@
 use std::sync::{Arc, Weak};
 use std::time::{Duration, Instant};
 
-use noir_decode::channels;
 use noir_decode::FittedTrca;
+use noir_decode::channels;
 use noir_decode::ssvep::{CcaConfig, CcaPlan};
 use noir_protocol::LogLevel;
 use serde::Serialize;
@@ -273,11 +273,11 @@ pub fn decode_with(
             .map_err(|e| SsvepError::Cca {
                 reason: e.to_string(),
             })?;
-            let rho = plan
-                .correlations(&x.data, x.channels.len())
-                .map_err(|e| SsvepError::Cca {
-                    reason: e.to_string(),
-                })?;
+            let rho =
+                plan.correlations(&x.data, x.channels.len())
+                    .map_err(|e| SsvepError::Cca {
+                        reason: e.to_string(),
+                    })?;
             ("cca", x, rho)
         }
     };

@@ -779,7 +779,10 @@ impl Runner {
             }
         };
         self.rest();
-        let Some(window) = record.as_ref().and_then(flicker_window) else {
+        let Some(window) = record
+            .as_ref()
+            .and_then(|r| super::shown_flicker(&self.stimulus, r))
+        else {
             self.failed(
                 "flicker",
                 format!("the flicker did not complete: {record:?}"),

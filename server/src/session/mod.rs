@@ -63,7 +63,10 @@ pub async fn calibrate_missing(
         let plan = MiPlan::two_class(cfg);
         models.mi2 = Some(calibrate_mi(live, stimulus, &plan, cfg, eeg, simulated, seed).await?);
     }
-    let stale = models.ssvep.as_ref().is_some_and(|m| !m.fits(&cfg.freqs_hz));
+    let stale = models
+        .ssvep
+        .as_ref()
+        .is_some_and(|m| !m.fits(&cfg.freqs_hz));
     if cfg.ssvep_method.is_calibrated() && (models.ssvep.is_none() || stale) {
         models.ssvep = Some(calibrate_ssvep(live, stimulus, cfg, eeg, simulated).await?);
     }
@@ -335,6 +338,28 @@ pub async fn calibrate_mi(
     Ok(model)
 }
 
+/// The flicker a completed run showed, from its first frame as the page showed it: the page's
+/// phase starts there, so a late first frame shifts the whole flicker (CCA does not mind; TRCA's
+/// templates are phase-locked). The planned onset when no page has reported the screen.
+pub(crate) fn shown_flicker(
+    stimulus: &Stimulus,
+    run: &crate::stimulus::RunRecord,
+) -> Option<ssvep::FlickerWindow> {
+    let mut window = driver::flicker_window(run)?;
+    let seq = run.flicker.as_ref()?.seq;
+    let shown = stimulus.with_log(|l| {
+        l.shown
+            .iter()
+            .filter(|s| s.seq == seq)
+            .map(|s| s.shown_server_us)
+            .min()
+    });
+    if let Some(t_us) = shown.filter(|&t| t > window.onset_us && t < window.end_us) {
+        window.onset_us = t_us;
+    }
+    Some(window)
+}
+
 /// How long "Look at the ..." shows before each calibration flicker, s.
 const SSVEP_CUE_S: f64 = 1.5;
 
@@ -471,7 +496,7 @@ async fn ssvep_trials(
             .map_err(|reason| RunError::Refused { what, reason })?;
         let record = stimulus.wait_run(run_id).await;
         live.set_sim_intent(LiveIntent::default());
-        let Some(window) = record.as_ref().and_then(driver::flicker_window) else {
+        let Some(window) = record.as_ref().and_then(|r| shown_flicker(stimulus, r)) else {
             return Err(RunError::Incomplete {
                 what,
                 outcome: record.map_or("vanished from the log".into(), |r| {

@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use noir_decode::emg::FittedClench;
-use noir_decode::{FittedTrca, FoldError, TrcaConfig, TrcaError, channels, folds};
 use noir_decode::mi::{self, FittedMi, MiConfig, MiMethod};
+use noir_decode::{FittedTrca, FoldError, TrcaConfig, TrcaError, channels, folds};
 use noir_protocol::stimulus::MiCue;
 use serde::{Deserialize, Serialize};
 

@@ -401,8 +401,8 @@ fn kalunga_trials() -> (
 ) {
     use noir_decode::channels::{OCCIPITAL, pick_any};
 
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/kalunga_s01_k1_12trials.npz");
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/kalunga_s01_k1_12trials.npz");
     let set = crate::recording::npz::read_trials(&path).unwrap();
     let picked = pick_any(&set.ch_names, OCCIPITAL).unwrap();
     let (start, len) = (128, 512);
@@ -441,8 +441,8 @@ fn the_ssvep_calibration_is_fitted_cross_validated_stored_and_reused() {
         (EvalMethod::Trca, model.cv_accuracy_trca),
         (EvalMethod::Etrca, model.cv_accuracy_etrca),
     ] {
-        let eval = crate::eval::ssvep(&set, &SsvepEvalOptions::new(method, 2.0), &|_, _| {})
-            .unwrap();
+        let eval =
+            crate::eval::ssvep(&set, &SsvepEvalOptions::new(method, 2.0), &|_, _| {}).unwrap();
         assert_eq!(got, eval.accuracy, "{method}");
     }
     assert!(
@@ -454,7 +454,10 @@ fn the_ssvep_calibration_is_fitted_cross_validated_stored_and_reused() {
     let e = fit_ssvep(&trials[..9], &set.freqs_hz, &presented, line_hz)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("SSVEP cross-validation") && e.contains("4 folds"), "{e}");
+    assert!(
+        e.contains("SSVEP cross-validation") && e.contains("4 folds"),
+        "{e}"
+    );
 
     // Stored as ssvep.json next to the others and read back as it was; it decides as before,
     // per presented frequency in the flicker's order, also on a shorter window.
@@ -479,7 +482,10 @@ fn the_ssvep_calibration_is_fitted_cross_validated_stored_and_reused() {
     let flicker = [21.0, 13.0, 17.02];
     let a = fresh.scores(x, &flicker).unwrap();
     let b = stored.scores(x, &flicker).unwrap();
-    assert!(a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-9), "{a:?} then {b:?}");
+    assert!(
+        a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-9),
+        "{a:?} then {b:?}"
+    );
     let full = fresh.scores(x, &presented).unwrap();
     assert_eq!([a[1], a[2], a[0]], [full[0], full[1], full[2]]);
     let mut short = x.clone();
@@ -503,4 +509,106 @@ fn the_ssvep_calibration_is_fitted_cross_validated_stored_and_reused() {
     let cca = ModelSummary::of(&back).with_ssvep(&back, SsvepMethod::Cca);
     let log = SessionLog::new("WipeSpill", 0, cca);
     assert!(!report::markdown(&log, &report::metrics(&log)).contains("| SSVEP"));
+}
+
+#[test]
+fn trca_calibrates_on_the_simulated_participants_phase_locked_flicker() {
+    use crate::acquisition::replay::Source;
+    use crate::acquisition::sim::{Intent, ScriptStep, SimConfig, Simulator};
+    use crate::live::ssvep::FlickerEeg;
+
+    // Trials every 4 s, so every frequency starts each trial at the same phase (an idealised
+    // display: the simulator's own luminance); 3 s of looking, 1 s of rest.
+    let freqs = [6.0, 7.5, 10.0, 12.0];
+    let (period_s, trial_s, per_freq) = (4.0, 3.0, 6);
+    let classes: Vec<usize> = (0..freqs.len() * per_freq)
+        .map(|i| (i % 4 + i / 4) % 4)
+        .collect();
+    let mut script = Vec::new();
+    for (i, &c) in classes.iter().enumerate() {
+        let start_s = i as f64 * period_s;
+        script.push(ScriptStep {
+            start_s,
+            intent: Intent {
+                look_at_hz: Some(freqs[c]),
+                ..Intent::default()
+            },
+        });
+        script.push(ScriptStep {
+            start_s: start_s + trial_s,
+            intent: Intent::default(),
+        });
+    }
+    let config = SimConfig::default();
+    let (fs, names) = (config.sfreq_hz, config.ch_names.clone());
+    let mut sim = Simulator::new(config, script, Some(classes.len() as f64 * period_s), 7);
+    let mut frames: Vec<f32> = Vec::new();
+    while let Some(chunk) = sim.next_chunk().unwrap() {
+        frames.extend(chunk.frames);
+    }
+    let cfg = crate::Config::embedded().unwrap();
+    let picked = noir_decode::channels::pick_any(
+        &names,
+        &cfg.eeg
+            .ssvep_channels
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let n_ch = names.len();
+    let latency = (crate::live::ssvep::LATENCY_S * fs) as usize;
+    let n = ((trial_s - crate::live::ssvep::LATENCY_S) * fs) as usize;
+    let trials: Vec<(usize, FlickerEeg)> = classes
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            let first = (i as f64 * period_s * fs) as usize + latency;
+            let data = picked
+                .iter()
+                .flat_map(|&ch| (first..first + n).map(move |f| (f, ch)))
+                .map(|(f, ch)| f64::from(frames[f * n_ch + ch]))
+                .collect();
+            let x = FlickerEeg {
+                start_us: (first as f64 / fs * 1e6) as i64,
+                window_s: n as f64 / fs,
+                sfreq_hz: fs,
+                channels: picked.iter().map(|&ch| names[ch].clone()).collect(),
+                n_samples: n,
+                data,
+            };
+            (c, x)
+        })
+        .collect();
+    let model = super::models::fit_ssvep(&trials, &freqs, &freqs, Some(cfg.eeg.line_hz)).unwrap();
+    let plan = noir_decode::CcaPlan::new(
+        noir_decode::CcaConfig {
+            freqs_hz: freqs.to_vec(),
+            n_harmonics: 2,
+            sfreq_hz: fs,
+            line_hz: Some(cfg.eeg.line_hz),
+            notch_q: 30.0,
+        },
+        n,
+    )
+    .unwrap();
+    let cca_right = trials
+        .iter()
+        .filter(|(c, x)| plan.rank(&x.data, picked.len()).unwrap()[0].0 == *c)
+        .count();
+    eprintln!(
+        "simulated SSVEP calibration, {} trials of {:.2} s: TRCA {:.2}, ensemble TRCA {:.2}, CCA {:.2}",
+        trials.len(),
+        n as f64 / fs,
+        model.cv_accuracy_trca,
+        model.cv_accuracy_etrca,
+        cca_right as f64 / trials.len() as f64
+    );
+    // Deterministic (seed 7); chance is 0.25. The simulated SSVEP is weak at 3 s (CCA 0.71),
+    // and 5 training trials per class make noisy templates.
+    assert!(
+        model.cv_accuracy_etrca >= 0.5,
+        "{}",
+        model.cv_accuracy_etrca
+    );
 }
