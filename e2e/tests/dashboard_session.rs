@@ -3,7 +3,8 @@
 //! the latency budget, the live EEG traces are drawn at >= 30 fps from the simulated source, the
 //! participant's screen is mirrored over the camera view, and the session buttons send controls:
 //! Start session starts the server's session (its calibration shows in the mirror) and the
-//! header's Stop ends it.
+//! header's Stop ends it; in a running session, an object chosen by clicking its override
+//! button is the one the session goes on with, and the mirror names the flickering objects.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
@@ -13,7 +14,7 @@ use fantoccini::Locator;
 use noir_e2e::{
     Browser, TestServer, WsClient, init_test_logging, require_frontend_bundle, workspace_root,
 };
-use noir_protocol::session::{DecisionView, GoalAtomView, SessionStatus};
+use noir_protocol::session::{DecisionView, GoalAtomView, PendingChoice, SessionStatus};
 use noir_protocol::{ControlCommand, Role};
 
 const READY: Duration = Duration::from_secs(30);
@@ -76,6 +77,11 @@ fn status(now_us: i64, since_us: i64, proposal: Option<&str>) -> SessionStatus {
                 at_server_us: now_us - 3_000_000,
             },
         ],
+        choice: Some(PendingChoice {
+            stage: "what".into(),
+            labels: vec!["sponge".into(), "stain".into(), "bowl".into()],
+            proposed: proposal.map(|_| 0),
+        }),
         mi_cv_accuracy: Some(0.81),
         emg_margin: Some(2.2),
     }
@@ -367,19 +373,21 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
             .unwrap(),
         "0.44,0.21,0.12,81 %,19 %,0.40 ×"
     );
-    // A waiting proposal offers accept / reject instead of the per-option overrides.
+    // A waiting proposal offers accept / reject instead of the per-option overrides, and
+    // lists the decision's options with the proposed one marked.
     assert_eq!(
-        b.eval("return [!!document.getElementById('accept'), !!document.getElementById('reject'), document.querySelectorAll('button.override').length]")
+        b.eval("return [!!document.getElementById('accept'), !!document.getElementById('reject'), document.querySelectorAll('button.override').length, \
+                [...document.querySelectorAll('.decide .option')].map(o => o.textContent + ':' + o.dataset.proposed).join(',')]")
             .await
             .unwrap(),
-        serde_json::json!([true, true, 0])
+        serde_json::json!([true, true, 0, "sponge:true,stain:false,bowl:false"])
     );
-    // Without one, the options of the current stage's latest decision can be overridden.
+    // Without one, the options of the decision being made can be overridden.
     let mut what = status(hub.now_us(), 1, None);
     what.stage = "what".into();
     hub.set_session_status(what);
     b.wait_for(
-        "override buttons for the latest decision",
+        "override buttons for the decision being made",
         "return [...document.querySelectorAll('button.override')].map(b => b.textContent).join(',') === 'sponge,stain,bowl' \
          && !document.getElementById('accept')",
         Duration::from_secs(5),
@@ -521,6 +529,165 @@ async fn start_session_runs_the_servers_session_and_the_header_stop_ends_it() {
     .await
     .unwrap();
 
+    b.quit().await.unwrap();
+    server.shutdown().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Text of `css`, or "" when it is not there.
+async fn text_or_empty(b: &Browser, css: &str) -> String {
+    b.eval(&format!(
+        "const e = document.querySelector('{css}'); return e ? e.textContent : ''"
+    ))
+    .await
+    .unwrap()
+    .as_str()
+    .unwrap_or_default()
+    .to_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
+    require_frontend_bundle().unwrap();
+    let _one = ONE_BROWSER.lock().await;
+    init_test_logging();
+    let dir = std::env::temp_dir().join(format!("noir-e2e-override-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let models = dir.join("models");
+    let recordings = dir.join("recordings");
+    // Short windows and calibration (as the demo e2e), and a confirmation long enough to click
+    // in.
+    let server = TestServer::start_with(|c| {
+        c.session.tasks_dir = workspace_root().join("config/tasks");
+        c.session.models_dir = models.clone();
+        c.recording.dir = recordings.clone();
+        let s = &mut c.session;
+        s.ssvep_window_s = 3.0;
+        s.mi_instruction_s = 0.5;
+        s.mi_window_s = 2.0;
+        s.confirm_countdown_s = 4;
+        s.calibration_blocks = 1;
+        s.calibration_trials_per_class = 4;
+        s.calibration_cue_s = 2.5;
+        s.calibration_record_s = 2.0;
+    })
+    .await
+    .unwrap();
+    let b = Browser::launch().await.unwrap();
+    b.client
+        .goto(&server.handle().experimenter_url())
+        .await
+        .unwrap();
+    b.wait_for("experimenter page connected", PAGE_CONNECTED, READY)
+        .await
+        .unwrap();
+    // The participant's page in a headless Chromium of its own (as `noir demo` opens it): it
+    // measures its refresh and shows the flicker.
+    let _participant =
+        noir_server::session::demo::open_headless(&server.handle().participant_url()).unwrap();
+    let hub = std::sync::Arc::clone(server.handle().hub());
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while hub.participant_ids().is_empty() {
+        assert!(
+            Instant::now() < deadline,
+            "the participant page never joined"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    click(&b, "#ack-photosensitivity").await;
+
+    // PourTea: the simulated participant wants the teapot first; both it and the cup are
+    // offered.
+    b.eval(
+        "const i = document.getElementById('session-task-input'); \
+            i.value = 'PourTea'; i.dispatchEvent(new Event('input'))",
+    )
+    .await
+    .unwrap();
+    click(&b, "#start-session").await;
+    // Calibration (EMG, then MI) first, then the flicker of the "what" decision.
+    b.wait_for(
+        "override buttons of the what decision, by object",
+        "return [...document.querySelectorAll('.overrides[data-stage=\"what\"] button.override')] \
+         .map(b => b.textContent).join(',') === 'teapot,cup'",
+        Duration::from_secs(180),
+    )
+    .await
+    .unwrap();
+    // The mirror names the flickering objects by their scene ids.
+    b.wait_for(
+        "the mirror of the flicker, its targets by object",
+        "const t = [...document.querySelectorAll('#mirror-targets li')].map(l => l.textContent); \
+         return t.length === 2 && t.some(x => x.startsWith('teapot.n.01_1 · ')) \
+                && t.some(x => x.startsWith('cup.n.01_1 · '))",
+        Duration::from_secs(10),
+    )
+    .await
+    .unwrap();
+    let index = b
+        .eval("return [...document.querySelectorAll('button.override')].find(b => b.textContent === 'cup').dataset.index")
+        .await
+        .unwrap();
+    assert_eq!(index, "1", "the server lists the cup second");
+    click(&b, "button.override[data-index=\"1\"]").await;
+
+    // The override ends the flicker; the experimenter's cup is proposed, not the attended
+    // teapot; the participant, who wanted the teapot, would clench: the experimenter accepts.
+    b.wait_for(
+        "the experimenter's object proposed",
+        "const p = document.getElementById('session-proposal'); \
+         return p && p.textContent === 'object cup' && !!document.getElementById('accept')",
+        Duration::from_secs(20),
+    )
+    .await
+    .unwrap();
+    assert_eq!(
+        b.eval("return [...document.querySelectorAll('.decide .option')].map(o => o.textContent + ':' + o.dataset.proposed).join(',')")
+            .await
+            .unwrap(),
+        "teapot:false,cup:true"
+    );
+    click(&b, "#accept").await;
+    let ended = count_log_lines("ends early");
+    assert_eq!(int(&b, &ended).await, 1, "the flicker was not ended early");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let detail = text_or_empty(&b, "#session-detail").await;
+        if detail.starts_with("What to do with the cup?") {
+            eprintln!("the session goes on: {detail}");
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the session did not go on with the cup: stage {}, detail {detail:?}",
+            text_or_empty(&b, "#session-stage").await
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // The how decision's options are the cup's skills, by their shown names.
+    let skills = b
+        .eval("return [...document.querySelectorAll('.overrides[data-stage=\"how\"] button.override')].map(b => b.textContent)")
+        .await
+        .unwrap();
+    eprintln!("skills offered for the cup: {skills}");
+    assert!(skills.as_array().is_some_and(|s| !s.is_empty()), "{skills}");
+    let decided = count_log_lines("the experimenter decided option 1");
+    assert!(
+        int(&b, &decided).await >= 1,
+        "the override is not in the log"
+    );
+
+    click(&b, "#stop").await;
+    b.wait_for(
+        "the session's end in the log",
+        &format!(
+            "return ({}) > 0",
+            count_log_lines("session ended").trim_start_matches("return ")
+        ),
+        Duration::from_secs(20),
+    )
+    .await
+    .unwrap();
     b.quit().await.unwrap();
     server.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);

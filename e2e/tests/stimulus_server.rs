@@ -804,3 +804,70 @@ fn a_bad_colour_in_the_config_names_the_key() {
         "{e}"
     );
 }
+
+#[tokio::test]
+async fn a_flicker_ended_early_shows_its_blank_then_and_says_so() {
+    init_test_logging();
+    let mut s = Session::start(TestServer::start().await.unwrap(), true).await;
+    let stimulus = std::sync::Arc::clone(s.server.handle().stimulus());
+    let run_id = stimulus
+        .start_flicker(
+            "e2e",
+            Some(vec![2, 0]),
+            vec![6.0, 10.0],
+            FlickerMode::Square,
+            8.0,
+        )
+        .unwrap();
+    // While its refresh is measured there is no flicker to end.
+    let line = stimulus.end_flicker_early(run_id, "too soon").unwrap_err();
+    assert!(line.contains("shows no flicker yet"), "{line}");
+    s.answer_refresh(60.0).await;
+    let (_, _, screen, onset, _) = s.next_screen(Duration::from_secs(3)).await;
+    assert!(matches!(screen, Screen::Flicker { .. }), "{screen:?}");
+    let onset = onset.unwrap();
+    tokio::time::sleep(Duration::from_millis(1_200)).await;
+
+    let asked = s.server.handle().hub().now_us();
+    let end = stimulus
+        .end_flicker_early(run_id, "dynamic stopping: target 1")
+        .unwrap();
+    assert!(
+        (asked..=asked + 150_000).contains(&end),
+        "ends at {end}, asked at {asked}"
+    );
+    // Asking again keeps that end.
+    assert_eq!(stimulus.end_flicker_early(run_id, "again"), Ok(end));
+    let (_, _, screen, at, _) = s.next_screen(Duration::from_secs(1)).await;
+    assert_eq!((screen, at), (Screen::Blank, Some(end)));
+    let line = s.expect_log(LogLevel::Info, "ends early").await;
+    assert!(line.contains("dynamic stopping: target 1"), "{line}");
+    // wait_run returns at the early end, not the planned one 8 s after onset.
+    let record = tokio::time::timeout(Duration::from_secs(2), stimulus.wait_run(run_id))
+        .await
+        .expect("wait_run still waits")
+        .unwrap();
+    let done_at = s.server.handle().hub().now_us();
+    assert!(
+        done_at < onset + 3_000_000,
+        "done {} µs after onset",
+        done_at - onset
+    );
+    assert!(
+        matches!(record.outcome, RunOutcome::Completed { at_server_us } if at_server_us >= end)
+    );
+    let flicker = record.flicker.unwrap();
+    assert_eq!(flicker.end_server_us, end);
+    let early = flicker.ended_early.unwrap();
+    assert_eq!(early.planned_end_server_us, onset + 8_000_000);
+    assert!((asked..end).contains(&early.asked_server_us), "{early:?}");
+    assert_eq!(early.reason, "dynamic stopping: target 1");
+    let blank = record.steps.iter().find(|st| st.kind == "blank").unwrap();
+    assert_eq!((blank.at_server_us, blank.offset_us), (end, end - onset));
+    // Nothing more is shown, and the ended run cannot be ended again.
+    let later = s.p.recv_for(Duration::from_millis(500)).await.unwrap();
+    assert!(no_screens(&later), "{later:?}");
+    let line = stimulus.end_flicker_early(run_id, "late").unwrap_err();
+    assert!(line.contains("is not running"), "{line}");
+    s.shutdown().await;
+}

@@ -88,6 +88,21 @@ pub struct SessionConfig {
     /// Pause the loop while no experimenter dashboard is connected (a lab's safety rule; the
     /// unattended `noir demo` turns it off).
     pub pause_without_experimenter: bool,
+    /// `[session.dynamic_stopping]`: end the "what" flicker once its decision is confident.
+    pub dynamic_stopping: DynamicStoppingConfig,
+}
+
+/// SSVEP dynamic stopping of the "what" flicker: decoded every `step_s` once `min_window_s`
+/// of it are in, and ended when the best object's CCA correlation beats the runner-up's by
+/// `margin` (a fraction of the best) and is above `min_rho`; else it runs `ssvep_window_s`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicStoppingConfig {
+    pub enabled: bool,
+    pub min_window_s: f64,
+    pub step_s: f64,
+    pub margin: f64,
+    pub min_rho: f64,
 }
 
 /// `[session] ssvep_method`: the what-stage's SSVEP decoder.
@@ -391,6 +406,21 @@ impl SessionConfig {
         }
         if let Err(e) = self.mi_method.parse::<noir_decode::mi::MiMethod>() {
             return Err((key("mi_method"), e.to_string()));
+        }
+        let d = &self.dynamic_stopping;
+        let key = |k: &str| format!("session.dynamic_stopping.{k}");
+        for (k, v, range) in [
+            ("min_window_s", d.min_window_s, 1.0..=60.0),
+            ("step_s", d.step_s, 0.05..=10.0),
+            ("margin", d.margin, 0.0..=1.0),
+            ("min_rho", d.min_rho, 0.0..=1.0),
+        ] {
+            if !range.contains(&v) {
+                return Err((
+                    key(k),
+                    format!("{v} is outside {}..={}", range.start(), range.end()),
+                ));
+            }
         }
         Ok(())
     }
@@ -850,6 +880,13 @@ mod tests {
         assert_eq!(c.session.cursor_mode, CursorMode::Axes);
         let planar = Config::load(None, env(&[("NOIR_SESSION__CURSOR_MODE", "planar")])).unwrap();
         assert_eq!(planar.session.cursor_mode, CursorMode::Planar);
+        assert!(!c.session.dynamic_stopping.enabled, "off unless asked for");
+        let on = Config::load(
+            None,
+            env(&[("NOIR_SESSION__DYNAMIC_STOPPING__ENABLED", "true")]),
+        )
+        .unwrap();
+        assert!(on.session.dynamic_stopping.enabled);
         for (var, value, key) in [
             (
                 "NOIR_SESSION__CURSOR_MODE",
@@ -860,6 +897,16 @@ mod tests {
                 "NOIR_SESSION__MI2_CALIBRATION_TRIALS_PER_CLASS",
                 "0",
                 "`session.mi2_calibration_trials_per_class`",
+            ),
+            (
+                "NOIR_SESSION__DYNAMIC_STOPPING__MARGIN",
+                "1.5",
+                "`session.dynamic_stopping.margin`",
+            ),
+            (
+                "NOIR_SESSION__DYNAMIC_STOPPING__MIN_WINDOW_S",
+                "0.2",
+                "`session.dynamic_stopping.min_window_s`",
             ),
             ("NOIR_SESSION__FREQS_HZ", "[6.0]", "`session.freqs_hz`"),
             (

@@ -389,7 +389,7 @@ impl Hub {
     /// Publish the session's status to every dashboard, and keep it for later ones.
     pub fn set_session_status(&self, status: noir_protocol::session::SessionStatus) {
         let msg = ServerMessage::SessionStatus {
-            status: status.clone(),
+            status: Box::new(status.clone()),
         };
         *self
             .session_status

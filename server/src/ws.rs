@@ -474,7 +474,7 @@ async fn write_loop<S>(
                         }
                     }
                     if let Some(status) = hub.session_status() {
-                        if send(&hub, &mut sink, ServerMessage::SessionStatus { status }, who).await.is_err() {
+                        if send(&hub, &mut sink, ServerMessage::SessionStatus { status: Box::new(status) }, who).await.is_err() {
                             return;
                         }
                     }

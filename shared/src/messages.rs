@@ -116,7 +116,8 @@ pub enum ServerMessage {
     Goodbye { reason: String },
     /// Experimenter: the running session (stage, countdown, decoders, skills, goal), on change.
     SessionStatus {
-        status: crate::session::SessionStatus,
+        /// Boxed: the largest message by far, sent at most 10 times a second.
+        status: Box<crate::session::SessionStatus>,
     },
     /// Experimenter: a copy of every `show_screen` sent to the participants (the dashboard's
     /// mirror of the participant's screen), with the current scene's image (the camera view).
@@ -125,6 +126,10 @@ pub enum ServerMessage {
         screen: Screen,
         at_server_us: Option<i64>,
         scene_image_url: Option<String>,
+        /// A flicker screen's scene objects by id, in scene order: what each target's
+        /// `object_index` points at (empty for other screens).
+        #[serde(default)]
+        scene_object_ids: Vec<String>,
     },
     /// Experimenter: new EEG samples for the live traces, several times a second.
     EegPreview { preview: crate::session::EegPreview },

@@ -26,6 +26,19 @@ pub struct GoalAtomView {
     pub holds: bool,
 }
 
+/// The options of the decision being made, in the index order `ControlCommand::Override`
+/// picks from, so an override names exactly one of them.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct PendingChoice {
+    /// `what` (the scene's objects), `how` (skills), `where` (a discrete parameter's options).
+    pub stage: String,
+    /// What each option is called on screen, in index order.
+    pub labels: Vec<String>,
+    /// The option proposed now, waiting for confirmation (then `Override` 0 accepts it and 1
+    /// rejects it).
+    pub proposed: Option<usize>,
+}
+
 /// The session as the experimenter sees it; sent on every change.
 #[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
 pub struct SessionStatus {
@@ -45,6 +58,10 @@ pub struct SessionStatus {
     pub goal_atoms: Vec<GoalAtomView>,
     /// The latest output of each decoder, newest first.
     pub decisions: Vec<DecisionView>,
+    /// The decision being made, when it has discrete options (none while a skill runs or a
+    /// position is chosen with the cursor).
+    #[serde(default)]
+    pub choice: Option<PendingChoice>,
     /// Calibrations in use: MI cross-validated accuracy, EMG margin.
     pub mi_cv_accuracy: Option<f64>,
     pub emg_margin: Option<f64>,

@@ -303,7 +303,7 @@ fn server_examples() -> Vec<ServerMessage> {
             reason: "server shutting down".into(),
         },
         ServerMessage::SessionStatus {
-            status: session::SessionStatus {
+            status: Box::new(session::SessionStatus {
                 task: "WipeSpill".into(),
                 stage: "confirm".into(),
                 detail: "Clench if incorrect".into(),
@@ -323,9 +323,14 @@ fn server_examples() -> Vec<ServerMessage> {
                     decoded: 0,
                     at_server_us: 39_900_000,
                 }],
+                choice: Some(session::PendingChoice {
+                    stage: "what".into(),
+                    labels: vec!["sponge".into(), "stain".into()],
+                    proposed: Some(0),
+                }),
                 mi_cv_accuracy: Some(0.81),
                 emg_margin: Some(2.2),
-            },
+            }),
         },
         ServerMessage::ScreenMirror {
             seq: 12,
@@ -334,6 +339,23 @@ fn server_examples() -> Vec<ServerMessage> {
             },
             at_server_us: Some(41_000_000),
             scene_image_url: Some("/scenes/3.png".into()),
+            scene_object_ids: Vec::new(),
+        },
+        ServerMessage::ScreenMirror {
+            seq: 13,
+            screen: Screen::Flicker {
+                scene_id: 3,
+                mode: FlickerMode::Square,
+                targets: vec![FlickerTarget {
+                    object_index: 1,
+                    freq_hz: 6.0,
+                    phase_rad: 0.0,
+                }],
+                contrast: 1.0,
+            },
+            at_server_us: Some(42_000_000),
+            scene_image_url: Some("/scenes/3.png".into()),
+            scene_object_ids: vec!["table.n.02_1".into(), "sponge.n.01_1".into()],
         },
         ServerMessage::EegPreview {
             preview: session::EegPreview {

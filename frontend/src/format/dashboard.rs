@@ -129,6 +129,8 @@ pub struct Mirror {
     pub screen: Screen,
     pub at_server_us: Option<i64>,
     pub scene_image_url: Option<String>,
+    /// A flicker's scene objects by id, in scene order (`FlickerTarget::object_index`).
+    pub scene_object_ids: Vec<String>,
 }
 
 /// Mirrored screens waiting for their time, at most this many (as the participant page).
@@ -182,41 +184,35 @@ impl MirrorQueue {
 /// What the experimenter can decide instead of the decoder now.
 #[derive(Debug, Clone, PartialEq)]
 pub enum OverrideChoice {
-    /// Nothing to decide (no session, or no decision seen yet).
+    /// Nothing to decide (no session, or no decision with discrete options).
     None,
-    /// A proposal waits for confirmation: `Override { index: 0 }` accepts, 1 rejects.
-    Confirm { proposal: String },
+    /// A proposal waits for confirmation: `Override { index: 0 }` accepts, 1 rejects. The
+    /// decision's options are listed with the proposed one marked.
+    Confirm {
+        proposal: String,
+        labels: Vec<String>,
+        proposed: Option<usize>,
+    },
     /// Options of a decision, `Override { index }` picks the `index`-th.
     Options { stage: String, labels: Vec<String> },
 }
 
-/// The options an override picks from: a waiting proposal first; else the options the
-/// participant is shown now (a task-time MI screen lists them in the decision's order); else
-/// the newest decision of the current stage, else the newest of any (the protocol does not list
-/// an SSVEP decision's objects before the decoder has scored them).
-pub fn override_choice(status: &SessionStatus, screen: Option<&Screen>) -> OverrideChoice {
+/// The options an override picks from: the server's list of the decision being made
+/// (`SessionStatus::choice`), in its index order; while a proposal waits, accept / reject.
+pub fn override_choice(status: &SessionStatus) -> OverrideChoice {
+    let choice = status.choice.as_ref();
     if let Some(proposal) = &status.proposal {
         return OverrideChoice::Confirm {
             proposal: proposal.clone(),
+            labels: choice.map(|c| c.labels.clone()).unwrap_or_default(),
+            proposed: choice.and_then(|c| c.proposed),
         };
     }
-    if let Some(Screen::Options { options, .. }) = screen {
-        if !options.is_empty() {
-            return OverrideChoice::Options {
-                stage: status.stage.clone(),
-                labels: options.iter().map(|o| o.label.clone()).collect(),
-            };
-        }
-    }
-    status
-        .decisions
-        .iter()
-        .find(|d| d.stage == status.stage)
-        .or_else(|| status.decisions.first())
-        .filter(|d| !d.labels.is_empty())
-        .map_or(OverrideChoice::None, |d| OverrideChoice::Options {
-            stage: d.stage.clone(),
-            labels: d.labels.clone(),
+    choice
+        .filter(|c| !c.labels.is_empty())
+        .map_or(OverrideChoice::None, |c| OverrideChoice::Options {
+            stage: c.stage.clone(),
+            labels: c.labels.clone(),
         })
 }
 
@@ -229,15 +225,18 @@ pub struct MirrorView {
     pub text: String,
     /// Whether the participant sees the scene (the camera view) rather than a plain background.
     pub shows_scene: bool,
-    /// A flicker's targets: `"object 0 · 6.00 Hz"`.
+    /// A flicker's targets by the scene object they are: `"sponge.n.01_1 · 6.00 Hz"` (`"object
+    /// 3 · 6.00 Hz"` when the scene's objects are not known).
     pub targets: Vec<String>,
     pub cursor: Option<CursorPosition>,
 }
 
-/// The mirror of `screen`, shown from `at_server_us` (when timed), at `now_server_us`.
+/// The mirror of `screen`, shown from `at_server_us` (when timed), at `now_server_us`; a
+/// flicker's targets named by `scene_object_ids` (its scene's objects, in scene order).
 pub fn mirror_view(
     screen: &Screen,
     at_server_us: Option<i64>,
+    scene_object_ids: &[String],
     now_server_us: Option<i64>,
 ) -> MirrorView {
     let mut view = MirrorView {
@@ -285,7 +284,13 @@ pub fn mirror_view(
             view.text = format!("flicker ({})", flicker_mode_name(*mode));
             view.targets = targets
                 .iter()
-                .map(|t| format!("object {} · {:.2} Hz", t.object_index, t.freq_hz))
+                .map(|t| {
+                    let object = scene_object_ids
+                        .get(t.object_index as usize)
+                        .cloned()
+                        .unwrap_or_else(|| format!("object {}", t.object_index));
+                    format!("{object} · {:.2} Hz", t.freq_hz)
+                })
                 .collect();
         }
         Screen::Cursor { position, axis, .. } => {
@@ -533,9 +538,14 @@ impl Traces {
 
 #[cfg(test)]
 mod tests {
+    use noir_protocol::session::PendingChoice;
     use noir_protocol::stimulus::{CueOption, CursorAxis, FlickerMode, FlickerTarget, MiCue};
 
     use super::*;
+
+    fn view(screen: &Screen, at: Option<i64>, now: Option<i64>) -> MirrorView {
+        mirror_view(screen, at, &[], now)
+    }
 
     fn decision(measure: &str, scores: &[f64], decoded: usize) -> DecisionView {
         DecisionView {
@@ -607,7 +617,7 @@ mod tests {
 
     #[test]
     fn the_mirror_says_what_the_participant_sees() {
-        let v = mirror_view(
+        let v = view(
             &Screen::Options {
                 instruction: "Imagine".into(),
                 options: vec![
@@ -635,21 +645,12 @@ mod tests {
             from_s: 3,
         };
         let at = Some(10_000_000);
-        assert_eq!(
-            mirror_view(&countdown, at, Some(9_000_000)).text,
-            "Get ready\n3"
-        );
-        assert_eq!(
-            mirror_view(&countdown, at, Some(11_200_000)).text,
-            "Get ready\n2"
-        );
-        assert_eq!(
-            mirror_view(&countdown, at, Some(99_000_000)).text,
-            "Get ready\n1"
-        );
-        assert_eq!(mirror_view(&countdown, None, None).text, "Get ready\n3");
+        assert_eq!(view(&countdown, at, Some(9_000_000)).text, "Get ready\n3");
+        assert_eq!(view(&countdown, at, Some(11_200_000)).text, "Get ready\n2");
+        assert_eq!(view(&countdown, at, Some(99_000_000)).text, "Get ready\n1");
+        assert_eq!(view(&countdown, None, None).text, "Get ready\n3");
 
-        let v = mirror_view(
+        let v = view(
             &Screen::Flicker {
                 scene_id: 1,
                 mode: FlickerMode::Square,
@@ -666,13 +667,39 @@ mod tests {
         assert!(v.shows_scene);
         assert_eq!(v.text, "flicker (square)");
         assert_eq!(v.targets, ["object 2 · 7.50 Hz"]);
+        // With its scene's objects, each target is named by the object it flickers.
+        let flicker = Screen::Flicker {
+            scene_id: 1,
+            mode: FlickerMode::Sine,
+            targets: [(2, 6.0), (0, 7.5), (9, 10.0)]
+                .into_iter()
+                .map(|(object_index, freq_hz)| FlickerTarget {
+                    object_index,
+                    freq_hz,
+                    phase_rad: 0.0,
+                })
+                .collect(),
+            contrast: 1.0,
+        };
+        let ids: Vec<String> = ["table.n.02_1", "sponge.n.01_1", "stain.n.01_1"]
+            .map(String::from)
+            .to_vec();
+        assert_eq!(
+            mirror_view(&flicker, None, &ids, None).targets,
+            [
+                "stain.n.01_1 · 6.00 Hz",
+                "table.n.02_1 · 7.50 Hz",
+                // An index the scene does not have stays a number.
+                "object 9 · 10.00 Hz"
+            ]
+        );
 
         let position = CursorPosition {
             x: 0.25,
             y: 0.5,
             z: 0.1,
         };
-        let v = mirror_view(
+        let v = view(
             &Screen::Cursor {
                 scene_id: 1,
                 position,
@@ -683,18 +710,18 @@ mod tests {
         );
         assert_eq!(v.cursor, Some(position));
         assert_eq!(v.text, "cursor along y · x 0.25 y 0.50 z 0.10");
-        assert_eq!(mirror_view(&Screen::Fixation, None, None).text, "+");
+        assert_eq!(view(&Screen::Fixation, None, None).text, "+");
         assert_eq!(
-            mirror_view(&Screen::Cue { cue: MiCue::Right }, None, None).text,
+            view(&Screen::Cue { cue: MiCue::Right }, None, None).text,
             "->  (right_hand)"
         );
     }
 
     #[test]
-    fn overrides_follow_the_proposal_then_the_screen_then_the_stage() {
+    fn overrides_are_the_servers_options_or_accept_and_reject() {
         let mut status = SessionStatus {
             task: "WipeSpill".into(),
-            stage: "how".into(),
+            stage: "confirm".into(),
             detail: String::new(),
             since_server_us: 0,
             ends_server_us: None,
@@ -702,45 +729,34 @@ mod tests {
             skills: Vec::new(),
             goal_atoms: Vec::new(),
             decisions: vec![decision("correlation", &[0.4, 0.2], 0)],
+            choice: Some(PendingChoice {
+                stage: "how".into(),
+                labels: vec!["Wipe".into(), "Pick".into()],
+                proposed: Some(1),
+            }),
             mi_cv_accuracy: None,
             emg_margin: None,
         };
-        let options = Screen::Options {
-            instruction: "Imagine".into(),
-            options: vec![CueOption {
-                cue: MiCue::Left,
-                label: "Wipe".into(),
-            }],
-        };
         assert_eq!(
-            override_choice(&status, Some(&options)),
+            override_choice(&status),
             OverrideChoice::Confirm {
-                proposal: "skill Pick".into()
+                proposal: "skill Pick".into(),
+                labels: vec!["Wipe".into(), "Pick".into()],
+                proposed: Some(1),
             }
         );
         status.proposal = None;
+        status.stage = "how".into();
         assert_eq!(
-            override_choice(&status, Some(&options)),
+            override_choice(&status),
             OverrideChoice::Options {
                 stage: "how".into(),
-                labels: vec!["Wipe".into()]
+                labels: vec!["Wipe".into(), "Pick".into()]
             }
         );
-        // No options on screen: the newest decision, of this stage when there is one.
-        let fallback = OverrideChoice::Options {
-            stage: "what".into(),
-            labels: vec!["option 0".into(), "option 1".into()],
-        };
-        assert_eq!(override_choice(&status, Some(&Screen::Fixation)), fallback);
-        let mut how = decision("probability", &[0.7, 0.2, 0.1], 0);
-        how.stage = "how".into();
-        status.decisions.push(how);
-        assert!(matches!(
-            override_choice(&status, None),
-            OverrideChoice::Options { stage, labels } if stage == "how" && labels.len() == 3
-        ));
-        status.decisions.clear();
-        assert_eq!(override_choice(&status, None), OverrideChoice::None);
+        // Without the server's list nothing is guessed from the decoder bars.
+        status.choice = None;
+        assert_eq!(override_choice(&status), OverrideChoice::None);
     }
 
     #[test]
@@ -770,6 +786,7 @@ mod tests {
             screen: Screen::Text { text: text.into() },
             at_server_us: at,
             scene_image_url: None,
+            scene_object_ids: Vec::new(),
         }
     }
 

@@ -95,7 +95,7 @@ pub fn ExperimenterPage() -> impl IntoView {
                 ),
                 ServerMessage::SessionStatus { status } => {
                     let since_us = status.since_server_us;
-                    session_status.set(Some(status.clone()));
+                    session_status.set(Some((**status).clone()));
                     // Stamp when the change is on screen: the view updates in a microtask, a zero
                     // timeout runs after it. The e2e test reads this to measure the latency.
                     let client_cell = Rc::clone(&client_cell);
@@ -118,6 +118,7 @@ pub fn ExperimenterPage() -> impl IntoView {
                     screen,
                     at_server_us,
                     scene_image_url,
+                    scene_object_ids,
                 } => {
                     mirror_queue.update_value(|q| {
                         q.push(dashboard::Mirror {
@@ -125,6 +126,7 @@ pub fn ExperimenterPage() -> impl IntoView {
                             screen: screen.clone(),
                             at_server_us: *at_server_us,
                             scene_image_url: scene_image_url.clone(),
+                            scene_object_ids: scene_object_ids.clone(),
                         });
                     });
                     // An untimed screen shows at once; a timed one on a timer set for its time (the
@@ -256,7 +258,7 @@ pub fn ExperimenterPage() -> impl IntoView {
             </button>
         </header>
         <main>
-            {session::session_controls(session_status, mirror, send_control)}
+            {session::session_controls(session_status, send_control)}
             <div class="session-grid">
                 {session::session_panel(session_status, now_server_us)}
                 {session::mirror_panel(mirror, now_server_us)}

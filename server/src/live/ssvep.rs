@@ -1,7 +1,8 @@
 //! The live SSVEP decoder: when a flicker run ends, CCA (the paper's decoder) over the EEG
 //! recorded while it was on screen ranks its targets by canonical correlation (or, with a
 //! participant's SSVEP calibration, TRCA by template correlation: [`decode_with`]). The result goes
-//! into the session's recording (stream `noir-ssvep`) and onto the dashboard's log.
+//! into the session's recording (stream `noir-ssvep`) and onto the dashboard's log. While a
+//! flicker runs, [`EarlyStop`] says whether its EEG so far already decides (dynamic stopping).
 //!
 //! The session loop (what / how / where) will call [`decode`] itself; until then every
 //! completed flicker is decoded, so a lab sees from the first flicker whether the cap works.
@@ -12,6 +13,7 @@ use std::time::{Duration, Instant};
 use noir_decode::FittedTrca;
 use noir_decode::channels;
 use noir_decode::ssvep::{CcaConfig, CcaPlan};
+use noir_decode::stopping::{Decision, FittedStopping, Stopper, StoppingSchedule};
 use noir_protocol::LogLevel;
 use serde::Serialize;
 
@@ -293,6 +295,136 @@ pub fn decode_with(
         ranked,
         channels: x.channels,
     })
+}
+
+/// The CCA settings of a flicker's decoder at `freqs_hz` (presented).
+fn cca_config(freqs_hz: &[f64], sfreq_hz: f64, line_hz: f64) -> CcaConfig {
+    CcaConfig {
+        freqs_hz: freqs_hz.to_vec(),
+        n_harmonics: 2,
+        sfreq_hz,
+        line_hz: Some(line_hz),
+        notch_q: 30.0,
+    }
+}
+
+/// Dynamic stopping of a running flicker (`noir_decode::stopping` over CCA): windows from
+/// [`LATENCY_S`] after onset, `min_window_s`, then `step_s` longer each, up to the flicker's
+/// length; a step decides when the best target's margin over the runner-up reaches
+/// `margin` and its correlation is above `min_rho` (a rule set by hand: the session has no
+/// SSVEP calibration trials to fit one on).
+#[derive(Debug)]
+pub struct EarlyStop {
+    stopper: Stopper<CcaPlan>,
+    model: FittedStopping,
+    /// Rows of the stream's channels the decoder reads.
+    picked: Vec<usize>,
+    sfreq_hz: f64,
+}
+
+/// How the stopping rule is set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EarlyStopConfig {
+    pub min_window_s: f64,
+    pub step_s: f64,
+    /// The flicker's length, s: the last step's window ends there.
+    pub flicker_s: f64,
+    pub margin: f64,
+    pub min_rho: f64,
+}
+
+impl EarlyStop {
+    /// Plan the steps for a flicker at `freqs_hz` (presented) on the stream's SSVEP channels.
+    pub fn new(
+        eeg: &EegStream,
+        freqs_hz: &[f64],
+        ssvep_channels: &[String],
+        line_hz: f64,
+        config: &EarlyStopConfig,
+    ) -> Result<Self, SsvepError> {
+        let info = eeg.info().ok_or(SsvepError::NoStream)?;
+        let picked = pick_ssvep(&info.ch_names, ssvep_channels)?;
+        let max_window_s = config.flicker_s - LATENCY_S;
+        if max_window_s < MIN_WINDOW_S {
+            return Err(SsvepError::TooShort {
+                window_s: max_window_s,
+            });
+        }
+        let schedule = StoppingSchedule {
+            offset_s: LATENCY_S,
+            min_window_s: config.min_window_s.clamp(MIN_WINDOW_S, max_window_s),
+            step_s: config.step_s,
+            max_window_s,
+        };
+        let cca = |e: noir_decode::stopping::StoppingError| SsvepError::Cca {
+            reason: e.to_string(),
+        };
+        let stopper =
+            Stopper::<CcaPlan>::new(&cca_config(freqs_hz, info.sfreq_hz, line_hz), schedule)
+                .map_err(cca)?;
+        let model = stopper
+            .fixed_rule(picked.len(), config.margin, config.min_rho)
+            .map_err(cca)?;
+        Ok(Self {
+            stopper,
+            model,
+            picked,
+            sfreq_hz: info.sfreq_hz,
+        })
+    }
+
+    pub fn n_steps(&self) -> usize {
+        self.stopper.n_steps()
+    }
+
+    /// Server time the EEG must reach before `step` can be decided, for a flicker from
+    /// `onset_us`.
+    pub fn step_end_us(&self, onset_us: i64, step: usize) -> Option<i64> {
+        let n = self.stopper.samples_needed(step)?;
+        Some(onset_us + (n as f64 / self.sfreq_hz * 1e6).ceil() as i64)
+    }
+
+    /// The rule at `step` on the EEG from `onset_us`.
+    pub fn decide_step(
+        &self,
+        eeg: &EegStream,
+        onset_us: i64,
+        step: usize,
+    ) -> Result<Decision, SsvepError> {
+        let n = self
+            .stopper
+            .samples_needed(step)
+            .ok_or_else(|| SsvepError::Cca {
+                reason: format!("no step {step} of {}", self.n_steps()),
+            })?;
+        let window = eeg
+            .window(onset_us, n as f64 / self.sfreq_hz)
+            .map_err(|e| SsvepError::Window {
+                reason: e.to_string(),
+            })?;
+        let got = window.n_samples();
+        let data: Vec<f64> = self
+            .picked
+            .iter()
+            .flat_map(|&c| window.data[c * got..(c + 1) * got].iter().copied())
+            .collect();
+        self.stopper
+            .decide_step(&self.model, step, &data, self.picked.len())
+            .map_err(|e| SsvepError::Cca {
+                reason: e.to_string(),
+            })
+    }
+}
+
+/// The configured SSVEP channels by name (the occipital sites when none of them are there).
+fn pick_ssvep(ch_names: &[String], ssvep_channels: &[String]) -> Result<Vec<usize>, SsvepError> {
+    let wanted: Vec<&str> = ssvep_channels.iter().map(String::as_str).collect();
+    channels::pick_any(ch_names, &wanted)
+        .or_else(|_| channels::pick_any(ch_names, channels::OCCIPITAL))
+        .map_err(|e| SsvepError::Channels {
+            wanted: ssvep_channels.to_vec(),
+            reason: e.to_string(),
+        })
 }
 
 /// Decode `flicker` on a thread of its own once the ring holds it; record and log the result.

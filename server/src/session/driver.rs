@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use noir_decode::channels;
-use noir_protocol::session::{DecisionView, GoalAtomView, SessionStatus};
+use noir_protocol::session::{DecisionView, GoalAtomView, PendingChoice, SessionStatus};
 use noir_protocol::stimulus::{CursorAxis, CursorPosition, MiCue, Screen};
 use noir_protocol::{ControlCommand, LogLevel};
 use noir_robot::backend::{RobotBackend, SkillStatus};
@@ -222,6 +222,8 @@ pub struct Runner {
     paused_by_experimenter: bool,
     stop_requested: bool,
     override_pending: Option<usize>,
+    /// The decision being made, as the dashboard lists it.
+    choice: Choice,
     /// Where completed steps are journalled, and how many an earlier run had completed.
     journal: Option<std::path::PathBuf>,
     step_offset: usize,
@@ -255,6 +257,88 @@ fn describe(proposal: &Proposal) -> String {
             ParamValue::Choice(i) => format!("{name} option {}", i + 1),
         },
     }
+}
+
+/// The options of the decision being made, as the dashboard lists them.
+#[derive(Debug, Default)]
+struct Choice {
+    shown: Option<PendingChoice>,
+    /// What each option is (object id, skill name, option label), in `shown`'s order: a
+    /// proposal is found among them by value.
+    values: Vec<String>,
+}
+
+impl Choice {
+    /// Follow the loop's next `command`; whether what is shown changed.
+    fn update(&mut self, command: &Command) -> bool {
+        let (stage, labels, values): (&str, Vec<String>, Vec<String>) = match command {
+            Command::DecodeObject { objects } => (
+                "what",
+                object_labels(objects),
+                objects.iter().map(|o| o.object_id.clone()).collect(),
+            ),
+            Command::DecodeSkill { skills, .. } => (
+                "how",
+                skills.iter().map(|s| skill_label(s)).collect(),
+                skills.clone(),
+            ),
+            Command::DecodeOption { labels, .. } => ("where", labels.clone(), labels.clone()),
+            Command::Confirm { proposal } => {
+                let proposed = match proposal {
+                    Proposal::Object { object_id: v } | Proposal::Skill { skill: v } => {
+                        self.values.iter().position(|x| x == v)
+                    }
+                    Proposal::Param {
+                        value: ParamValue::Choice(i),
+                        ..
+                    } => Some(*i),
+                    Proposal::Param { .. } => None,
+                };
+                let before = self.shown.clone();
+                match (&mut self.shown, proposed) {
+                    (Some(shown), Some(i)) if i < shown.labels.len() => shown.proposed = Some(i),
+                    // A cursor position: no discrete options to override with.
+                    _ => self.shown = None,
+                }
+                return self.shown != before;
+            }
+            Command::InterruptRobot => return false,
+            Command::ChoosePosition { .. }
+            | Command::RunSkill { .. }
+            | Command::CheckGoal
+            | Command::Finished => {
+                self.values.clear();
+                return self.shown.take().is_some();
+            }
+        };
+        self.values = values;
+        self.shown = Some(PendingChoice {
+            stage: stage.into(),
+            labels,
+            proposed: None,
+        });
+        true
+    }
+}
+
+/// The objects' names for the experimenter: `sponge`, or the whole id where two share a name.
+fn object_labels(objects: &[ObjectChoice]) -> Vec<String> {
+    objects
+        .iter()
+        .map(|o| {
+            let name = short(&o.object_id);
+            let shared = objects
+                .iter()
+                .filter(|p| short(&p.object_id) == name)
+                .count()
+                > 1;
+            if shared {
+                o.object_id.clone()
+            } else {
+                name.to_owned()
+            }
+        })
+        .collect()
 }
 
 /// `sponge.n.01_1` → `sponge`.
@@ -338,6 +422,7 @@ impl Runner {
             paused_by_experimenter: false,
             stop_requested: false,
             override_pending: None,
+            choice: Choice::default(),
             journal: None,
             step_offset: 0,
         })
@@ -645,6 +730,7 @@ impl Runner {
                 self.flush_records();
                 return Err(SessionFailure::Stopped);
             }
+            self.show_choice(&command);
             if deciding && self.missing().is_some() {
                 // Paused: the stage starts again from scratch when everything is back.
                 let restart = self.pause_until_healthy().await?;
@@ -709,6 +795,15 @@ impl Runner {
         })
     }
 
+    /// Put the options of the decision `command` makes (or the proposal it confirms) on the
+    /// dashboard, so an override's index names exactly one of them.
+    fn show_choice(&mut self, command: &Command) {
+        if self.choice.update(command) {
+            self.status.choice = self.choice.shown.clone();
+            self.publish();
+        }
+    }
+
     /// The first trial window of run `run_id`: (start, end) on the server clock.
     fn first_window(&self, run_id: u64) -> Option<(i64, i64)> {
         self.stimulus.with_log(|l| {
@@ -771,7 +866,10 @@ impl Runner {
             self.cfg.ssvep_window_s,
         );
         let record = match flicker {
-            Ok(run_id) => self.stimulus.wait_run(run_id).await,
+            Ok(run_id) => {
+                self.watch_flicker(run_id).await;
+                self.stimulus.wait_run(run_id).await
+            }
             Err(why) => {
                 self.failed("flicker", why)?;
                 tokio::time::sleep(Duration::from_secs(1)).await;
@@ -779,6 +877,10 @@ impl Runner {
             }
         };
         self.rest();
+        if self.override_pending.is_some() {
+            // The experimenter decided (and ended the flicker): nothing to decode.
+            return Ok(Event::ObjectsRanked { ranked: Vec::new() });
+        }
         let Some(window) = record
             .as_ref()
             .and_then(|r| super::shown_flicker(&self.stimulus, r))
@@ -802,8 +904,9 @@ impl Runner {
                 self.failures = 0;
                 // live::ssvep records every completed flicker's decision already.
                 self.info(format!(
-                    "session what: {} ranks {} (rho {})",
+                    "session what: {} over {:.2} s ranks {} (rho {})",
                     d.decoder.to_uppercase(),
+                    d.window_s,
                     d.ranked
                         .iter()
                         .map(|&i| short(&objects[i].object_id).to_owned())
@@ -835,6 +938,109 @@ impl Runner {
                 self.failed("SSVEP decoding", e.to_string())?;
                 Ok(Event::ObjectsRanked { ranked: Vec::new() })
             }
+        }
+    }
+
+    /// While flicker run `run_id` runs: end it early when the experimenter has decided, or
+    /// (with `[session.dynamic_stopping]` on) once its EEG so far makes the decision confident.
+    async fn watch_flicker(&mut self, run_id: u64) {
+        let dynamic = self.cfg.dynamic_stopping.clone();
+        let mut early: Option<ssvep::EarlyStop> = None;
+        let mut planned = !dynamic.enabled;
+        let mut step = 0;
+        loop {
+            let Some(run) = self.stimulus.with_log(|l| l.run(run_id).cloned()) else {
+                return;
+            };
+            if run.outcome != RunOutcome::Running {
+                return;
+            }
+            self.poll_inputs();
+            let Some(flicker) = run.flicker else {
+                // Its refresh is being measured.
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            };
+            if self.override_pending.is_some() {
+                // The decoder's answer would be replaced: the participant need not look on.
+                self.end_flicker(run_id, "the experimenter decided");
+                return;
+            }
+            if !planned {
+                planned = true;
+                let freqs_hz: Vec<f64> = flicker.planned.iter().map(|p| p.presented_hz).collect();
+                let config = ssvep::EarlyStopConfig {
+                    min_window_s: dynamic.min_window_s,
+                    step_s: dynamic.step_s,
+                    flicker_s: (flicker.end_server_us - flicker.onset_server_us) as f64 * 1e-6,
+                    margin: dynamic.margin,
+                    min_rho: dynamic.min_rho,
+                };
+                match ssvep::EarlyStop::new(
+                    self.live.eeg(),
+                    &freqs_hz,
+                    &self.eeg_cfg.ssvep_channels,
+                    self.eeg_cfg.line_hz,
+                    &config,
+                ) {
+                    Ok(e) => early = Some(e),
+                    Err(e) => self.hub.log(
+                        LogLevel::Warn,
+                        format!("session what: no dynamic stopping for run {run_id}: {e}"),
+                    ),
+                }
+            }
+            // The last step ends with the flicker: the whole-flicker decision makes it.
+            let due = early
+                .as_ref()
+                .filter(|e| step + 1 < e.n_steps())
+                .and_then(|e| e.step_end_us(flicker.onset_server_us, step));
+            let arrived = |t: i64| {
+                self.live
+                    .eeg()
+                    .span_us()
+                    .is_some_and(|(_, newest)| newest >= t)
+            };
+            match (early.as_ref(), due) {
+                (Some(e), Some(t)) if arrived(t) => {
+                    match e.decide_step(self.live.eeg(), flicker.onset_server_us, step) {
+                        Ok(noir_decode::stopping::Decision::Target {
+                            class,
+                            window_s,
+                            score,
+                            margin,
+                            ..
+                        }) => {
+                            self.end_flicker(
+                                run_id,
+                                &format!(
+                                    "dynamic stopping: target {class} after a {window_s:.2} s \
+                                     window (rho {score:.2}, margin {margin:.2})"
+                                ),
+                            );
+                            return;
+                        }
+                        Ok(_) => step += 1,
+                        Err(e) => {
+                            self.hub.log(
+                                LogLevel::Warn,
+                                format!("session what: dynamic stopping of run {run_id}: {e}"),
+                            );
+                            early = None;
+                        }
+                    }
+                }
+                _ => tokio::time::sleep(Duration::from_millis(20)).await,
+            }
+        }
+    }
+
+    fn end_flicker(&self, run_id: u64, reason: &str) {
+        if let Err(why) = self.stimulus.end_flicker_early(run_id, reason) {
+            self.hub.log(
+                LogLevel::Warn,
+                format!("session what: flicker (run {run_id}) not ended early: {why}"),
+            );
         }
     }
 
@@ -1629,4 +1835,110 @@ pub(super) fn flicker_window(run: &RunRecord) -> Option<FlickerWindow> {
         end_us: f.end_server_us,
         freqs_hz: f.planned.iter().map(|p| p.presented_hz).collect(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn objects(ids: &[&str]) -> Vec<ObjectChoice> {
+        ids.iter()
+            .map(|id| ObjectChoice {
+                object_id: (*id).into(),
+                label: short(id).into(),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_status_lists_the_options_of_the_decision_and_the_proposed_one() {
+        let mut choice = Choice::default();
+        let decode = Command::DecodeObject {
+            objects: objects(&[
+                "sponge.n.01_1",
+                "stain.n.01_1",
+                "bowl.n.01_1",
+                "bowl.n.01_2",
+            ]),
+        };
+        assert!(choice.update(&decode));
+        let shown = choice.shown.clone().unwrap();
+        assert_eq!(shown.stage, "what");
+        // In index order; two bowls keep their whole ids apart.
+        assert_eq!(
+            shown.labels,
+            ["sponge", "stain", "bowl.n.01_1", "bowl.n.01_2"]
+        );
+        assert_eq!(shown.proposed, None);
+        // The proposal is found by its object, whichever rank it came from.
+        let confirm = |object_id: &str| Command::Confirm {
+            proposal: Proposal::Object {
+                object_id: object_id.into(),
+            },
+        };
+        assert!(choice.update(&confirm("stain.n.01_1")));
+        assert_eq!(choice.shown.as_ref().unwrap().proposed, Some(1));
+        assert!(!choice.update(&Command::InterruptRobot));
+
+        // Skills by their shown names; the proposal by its wire name.
+        let skills = Command::DecodeSkill {
+            object_id: "stain.n.01_1".into(),
+            skills: vec!["pushing".into(), "wiping".into()],
+        };
+        assert!(choice.update(&skills));
+        let shown = choice.shown.clone().unwrap();
+        assert_eq!(
+            (shown.stage.as_str(), shown.labels.len(), shown.proposed),
+            ("how", 2, None)
+        );
+        assert_eq!(shown.labels[1], skill_label("wiping"));
+        assert_ne!(shown.labels[1], "wiping", "not the wire name");
+        choice.update(&Command::Confirm {
+            proposal: Proposal::Skill {
+                skill: "wiping".into(),
+            },
+        });
+        assert_eq!(choice.shown.as_ref().unwrap().proposed, Some(1));
+
+        // A discrete parameter's options, then a cursor position: nothing to pick from.
+        choice.update(&Command::DecodeOption {
+            param: "orientation".into(),
+            labels: vec!["top".into(), "side".into(), "front".into()],
+        });
+        choice.update(&Command::Confirm {
+            proposal: Proposal::Param {
+                name: "orientation".into(),
+                value: ParamValue::Choice(2),
+            },
+        });
+        let shown = choice.shown.clone().unwrap();
+        assert_eq!(
+            (
+                shown.stage.as_str(),
+                shown.labels[2].as_str(),
+                shown.proposed
+            ),
+            ("where", "front", Some(2))
+        );
+        assert!(choice.update(&Command::ChoosePosition {
+            param: "target".into(),
+            start: [0.5, 0.0, 0.1],
+        }));
+        assert_eq!(choice.shown, None);
+        assert!(!choice.update(&Command::Confirm {
+            proposal: Proposal::Param {
+                name: "target".into(),
+                value: ParamValue::Position([0.5, 0.0, 0.1]),
+            },
+        }));
+        // A running skill has no options.
+        choice.update(&decode);
+        assert!(choice.update(&Command::RunSkill {
+            object_id: "sponge.n.01_1".into(),
+            skill: "picking".into(),
+            params: Vec::new(),
+        }));
+        assert_eq!(choice.shown, None);
+    }
 }

@@ -102,6 +102,7 @@ pub fn new_status(
         skills: Vec::new(),
         goal_atoms: Vec::new(),
         decisions: Vec::new(),
+        choice: None,
         mi_cv_accuracy: None,
         emg_margin: None,
     }

@@ -463,6 +463,30 @@ mod tests {
     }
 
     #[test]
+    fn stage_times_and_itr_follow_each_decisions_own_window() {
+        // Dynamic stopping: "what" decisions of 2.5 s, 4 s and 11.5 s (ended early twice).
+        let what = |start_s: f64, len_s: f64, decoded: usize| DecisionRecord {
+            stage: "what",
+            start_us: (start_s * 1e6) as i64,
+            end_us: ((start_s + len_s) * 1e6) as i64,
+            n_options: 4,
+            decoded,
+            intended: Some(0),
+            scores: vec![0.5, 0.2, 0.1, 0.1],
+        };
+        let d = [what(0.0, 2.5, 0), what(10.0, 4.0, 0), what(20.0, 11.5, 1)];
+        let m = stage_metrics("what", &d.iter().collect::<Vec<_>>());
+        assert!((m.mean_time_s - 6.0).abs() < 1e-9, "{}", m.mean_time_s);
+        let p = 2.0 / 3.0;
+        assert_eq!(m.accuracy, Some(p));
+        // Bits of the three decisions over their 18 s in all, not over three fixed windows.
+        let want = 3.0 * wolpaw_bits(4, p) * 60.0 / 18.0;
+        let itr = m.itr_bits_per_min.unwrap();
+        assert!((itr - want).abs() < 1e-9, "{itr} vs {want}");
+        assert_eq!(m.confusion[0], [2, 1, 0, 0]);
+    }
+
+    #[test]
     fn wolpaw_matches_the_formula() {
         // Perfect selection among 4: 2 bits.
         assert!((wolpaw_bits(4, 1.0) - 2.0).abs() < 1e-12);

@@ -208,7 +208,20 @@ pub struct FlickerRecord {
     /// The flicker screen's seq and its onset t0.
     pub seq: u32,
     pub onset_server_us: i64,
+    /// When the flicker ends (its blank screen's time): the planned end, or the early one.
     pub end_server_us: i64,
+    /// Set when the flicker was ended before its planned end (`Stimulus::end_flicker_early`).
+    pub ended_early: Option<EarlyEnd>,
+}
+
+/// A flicker ended before its planned end, e.g. by dynamic stopping.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EarlyEnd {
+    /// When the early end was asked for.
+    pub asked_server_us: i64,
+    /// The end the flicker was planned with.
+    pub planned_end_server_us: i64,
+    pub reason: String,
 }
 
 /// How a run ended.

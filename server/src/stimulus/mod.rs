@@ -33,11 +33,11 @@ use noir_stimulus::plan::{self, PlannedFrequency};
 use noir_stimulus::schedule::{self, MiCalibration, Sequence};
 use tokio::sync::{mpsc, watch};
 
+pub use self::log::{EarlyEnd, RunKind, RunOutcome, RunRecord, StimulusLog, TrialWindow};
 use self::log::{
     FlickerRecord, Invalidation, RefreshRecord, SceneLoad, ScreenSent, ScreenShownRecord,
     StepRecord,
 };
-pub use self::log::{RunKind, RunOutcome, RunRecord, StimulusLog, TrialWindow};
 pub use self::scene::{SceneError, SceneSource, SceneStore, Tabletop};
 use crate::config::StimulusConfig;
 use crate::hub::Hub;
@@ -48,6 +48,9 @@ pub const SEQUENCE_LEAD_US: i64 = 500_000;
 pub const SEND_AHEAD_US: i64 = 300_000;
 /// A flicker's onset is this long after its plan is made.
 pub const FLICKER_LEAD_US: i64 = 150_000;
+/// A flicker ended early ends this long after it is asked to: time for its blank screen to
+/// reach the pages, which show it at its time.
+pub const EARLY_END_LEAD_US: i64 = 100_000;
 /// How long the page measures its refresh before a flicker.
 pub const MEASURE_REFRESH_MS: u32 = 1000;
 /// How long to wait for every participant's `refresh_measured`.
@@ -74,6 +77,8 @@ struct Running {
     run_id: u64,
     name: &'static str,
     _cancel: watch::Sender<bool>,
+    /// A flicker's task waits on this for an early end (the new end, server µs).
+    end_early: Option<watch::Sender<Option<i64>>>,
 }
 
 #[derive(Debug)]
@@ -103,6 +108,16 @@ impl Inner {
 
     fn is_current(&self, run_id: u64) -> bool {
         self.running.as_ref().is_some_and(|r| r.run_id == run_id)
+    }
+
+    /// A flicker screen's scene objects by id, for the dashboard to name its targets.
+    fn flicker_object_ids(&self, screen: &Screen) -> Vec<String> {
+        let Screen::Flicker { scene_id, .. } = screen else {
+            return Vec::new();
+        };
+        self.scenes.info(*scene_id).map_or_else(Vec::new, |s| {
+            s.objects.iter().map(|o| o.object_id.clone()).collect()
+        })
     }
 
     /// Note a screen about to be sent, so its `screen_shown` can be matched.
@@ -138,6 +153,7 @@ struct FlickerJob {
     n_expected: usize,
     replies: mpsc::Receiver<(ClientId, RefreshReport)>,
     cancel: watch::Receiver<bool>,
+    end_early: watch::Receiver<Option<i64>>,
     freqs_hz: Vec<f64>,
     /// The scene object each frequency goes to.
     object_indices: Vec<u32>,
@@ -252,6 +268,7 @@ impl Stimulus {
                 screen: sent.screen.clone(),
                 at_server_us: sent.at_server_us,
                 scene_image_url: url.clone(),
+                scene_object_ids: inner.flicker_object_ids(&sent.screen),
             });
             if due {
                 break;
@@ -337,6 +354,7 @@ impl Stimulus {
                 screen: screen.clone(),
                 at_server_us,
                 scene_image_url: inner.current_scene_info().map(|s| s.image_url.clone()),
+                scene_object_ids: inner.flicker_object_ids(&screen),
             });
         inner.log.screens.push(ScreenSent {
             seq,
@@ -476,6 +494,7 @@ impl Stimulus {
             run_id,
             name: kind.name(),
             _cancel: cancel_tx,
+            end_early: None,
         });
         // A run replaces the cursor.
         inner.cursor = None;
@@ -779,6 +798,10 @@ impl Stimulus {
             duration_s,
         };
         let (run_id, cancel) = self.new_run(&mut inner, who, kind);
+        let (end_early_tx, end_early) = watch::channel(None);
+        if let Some(running) = inner.running.as_mut() {
+            running.end_early = Some(end_early_tx);
+        }
         let measure_seq = inner.take_seq();
         // Room for every participant's answer; extra answers (a page measuring twice) are
         // dropped by try_send.
@@ -812,6 +835,7 @@ impl Stimulus {
             n_expected,
             replies,
             cancel,
+            end_early,
             freqs_hz,
             object_indices,
             mode,
@@ -843,6 +867,7 @@ impl Stimulus {
             n_expected,
             mut replies,
             mut cancel,
+            mut end_early,
             freqs_hz,
             object_indices,
             mode,
@@ -923,9 +948,22 @@ impl Stimulus {
         ) else {
             return;
         };
-        if let Err(why) = self.wait_until(end_us - SEND_AHEAD_US, &mut cancel).await {
-            return self.interrupted(run_id, &why);
-        }
+        let end_us = tokio::select! {
+            biased;
+            Ok(_) = end_early.wait_for(Option::is_some) => end_us,
+            waited = self.wait_until(end_us - SEND_AHEAD_US, &mut cancel) => match waited {
+                Ok(()) => end_us,
+                Err(why) => return self.interrupted(run_id, &why),
+            },
+        };
+        // The record says when it ends: an early end moved it there.
+        let end_us = self
+            .with_log(|l| {
+                l.run(run_id)
+                    .and_then(|r| r.flicker.as_ref())
+                    .map(|f| f.end_server_us)
+            })
+            .unwrap_or(end_us);
         if !self.send_run_screen(run_id, blank_seq, Screen::Blank, end_us) {
             return;
         }
@@ -1033,6 +1071,7 @@ impl Stimulus {
                 seq,
                 onset_server_us: onset_us,
                 end_server_us: end_us,
+                ended_early: None,
             });
         }
         self.observe_run(&inner, run_id);
@@ -1047,6 +1086,64 @@ impl Stimulus {
             ),
         );
         Some((end_us, blank_seq))
+    }
+
+    /// End flicker run `run_id` before its planned end (dynamic stopping decided): its blank
+    /// screen is shown [`EARLY_END_LEAD_US`] from now, the run record says so (the flicker's
+    /// `end_server_us` and `ended_early`), and [`Stimulus::wait_run`] returns then. The end it
+    /// will have, or why not: no such flicker is on screen (not running, another kind of run,
+    /// its refresh still being measured). A flicker whose blank is already on its way keeps its
+    /// end.
+    pub fn end_flicker_early(&self, run_id: u64, reason: &str) -> Result<i64, String> {
+        let mut inner = self.lock();
+        if !inner.is_current(run_id) {
+            return Err(format!("run {run_id} is not running"));
+        }
+        let asked_us = self.hub.now_us();
+        let Some(run) = inner.log.run_mut(run_id) else {
+            return Err(format!("run {run_id} is not in the log"));
+        };
+        let Some(flicker) = run.flicker.as_mut() else {
+            return Err(format!(
+                "run {run_id} shows no flicker yet (a {} run, or its refresh is being measured)",
+                run.kind.name()
+            ));
+        };
+        let planned_us = flicker.end_server_us;
+        if flicker.ended_early.is_some()
+            || asked_us + EARLY_END_LEAD_US >= planned_us - SEND_AHEAD_US
+        {
+            // Ended early already, or its blank is (about to be) sent: it ends as it is.
+            return Ok(planned_us);
+        }
+        let end_us = (asked_us + EARLY_END_LEAD_US).max(flicker.onset_server_us);
+        let onset_us = flicker.onset_server_us;
+        flicker.end_server_us = end_us;
+        flicker.ended_early = Some(EarlyEnd {
+            asked_server_us: asked_us,
+            planned_end_server_us: planned_us,
+            reason: reason.to_owned(),
+        });
+        if let Some(blank) = run.steps.iter_mut().find(|s| s.kind == "blank") {
+            blank.at_server_us = end_us;
+            blank.offset_us = end_us - onset_us;
+        }
+        if let Some(tx) = inner.running.as_ref().and_then(|r| r.end_early.as_ref()) {
+            // The task holds the receiver until the run ends, and the run is current.
+            let _ = tx.send(Some(end_us));
+        }
+        self.observe_run(&inner, run_id);
+        drop(inner);
+        self.hub.log(
+            LogLevel::Info,
+            format!(
+                "flicker (run {run_id}) ends early at t={end_us} µs, {:.2} s after its onset \
+                 ({:.2} s planned): {reason}",
+                (end_us - onset_us) as f64 * 1e-6,
+                (planned_us - onset_us) as f64 * 1e-6
+            ),
+        );
+        Ok(end_us)
     }
 
     fn show_cursor(&self, who: &str, position: CursorPosition, axis: CursorAxis) {

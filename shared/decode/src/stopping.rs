@@ -709,6 +709,60 @@ impl<S: WindowScorer> Stopper<S> {
         Ok(model)
     }
 
+    /// A rule with thresholds set by hand, for a session without SSVEP calibration trials:
+    /// select the best target at the first step whose margin reaches `margin_threshold` and
+    /// whose raw score is above `min_score` (the rest level is taken as 1 at every step, so
+    /// strength is the score itself); at the longest window the best target if its score is
+    /// above `min_score`, else no target. Nothing was calibrated: `curve` is empty, `stopping`
+    /// and `calibrated` hold no trials (accuracy NaN) and `calibration` lists only the margin.
+    pub fn fixed_rule(
+        &self,
+        n_channels: usize,
+        margin_threshold: f64,
+        min_score: f64,
+    ) -> Result<FittedStopping, StoppingError> {
+        if !(0.0..=1.0).contains(&margin_threshold) {
+            return Err(StoppingError::Setting {
+                name: "margin_threshold",
+                value: margin_threshold,
+                expected: "in [0, 1]",
+            });
+        }
+        if !(min_score.is_finite() && min_score >= 0.0) {
+            return Err(StoppingError::Setting {
+                name: "min_score",
+                value: min_score,
+                expected: "non-negative and finite",
+            });
+        }
+        Ok(FittedStopping {
+            model_version: STOPPING_MODEL_VERSION,
+            scorer: self.identity.clone(),
+            n_targets: self.n_targets,
+            n_channels,
+            sfreq_hz: self.sfreq_hz,
+            schedule: self.schedule.clone(),
+            window_samples: self.steps.iter().map(|(n, _)| *n).collect(),
+            calibration: StoppingCalibration {
+                target_accuracy: 1.0,
+                max_false_selection_rate: 0.0,
+                thresholds: vec![margin_threshold],
+            },
+            margin_threshold,
+            stopping: ThresholdOutcome {
+                margin_threshold,
+                accuracy: f64::NAN,
+                mean_decision_s: f64::NAN,
+                itr_bits_per_min: f64::NAN,
+            },
+            curve: Vec::new(),
+            rest_baseline: vec![1.0; self.steps.len()],
+            strength_threshold: min_score,
+            calibrated: StoppingOutcome::default(),
+            warnings: Vec::new(),
+        })
+    }
+
     /// The full rule of `model` on labelled target trials and rest trials (either may be empty),
     /// e.g. held-out ones.
     pub fn evaluate(
@@ -1272,6 +1326,58 @@ mod tests {
             .map(|k| stopper.decide_step(&model, k, &weak, N_CHANNELS).unwrap())
             .find(|d| !matches!(d, Decision::Undecided { .. }));
         assert_eq!(stepwise, Some(d));
+    }
+
+    #[test]
+    fn a_fixed_rule_stops_on_its_margin_and_score_floor() {
+        let stopper = Stopper::<CcaPlan>::new(&cca(), schedule()).unwrap();
+        let model = stopper.fixed_rule(N_CHANNELS, 0.5, 0.3).unwrap();
+        assert_eq!(model.rest_baseline.len(), stopper.n_steps());
+        // A clear SSVEP clears both at the first step.
+        match stopper
+            .decide_step(&model, 0, &trial(Some(2), 0.5, 5), N_CHANNELS)
+            .unwrap()
+        {
+            Decision::Target {
+                class: 2,
+                step: 0,
+                margin,
+                score,
+                ..
+            } => assert!(margin >= 0.5 && score > 0.3, "{margin} {score}"),
+            d => panic!("strong 21 Hz trial: {d:?}"),
+        }
+        // Noise: never confident before the end, and too weak at the longest window.
+        let rest = trial(None, 0.0, 6);
+        let last = stopper.n_steps() - 1;
+        for k in 0..last {
+            let d = stopper.decide_step(&model, k, &rest, N_CHANNELS).unwrap();
+            assert!(matches!(d, Decision::Undecided { .. }), "step {k}: {d:?}");
+        }
+        assert!(matches!(
+            stopper
+                .decide_step(&model, last, &rest, N_CHANNELS)
+                .unwrap(),
+            Decision::NoTarget { .. }
+        ));
+        // A margin of 1 can never be reached early: only the longest window decides.
+        let strict = stopper.fixed_rule(N_CHANNELS, 1.0, 0.0).unwrap();
+        let d = stopper
+            .decide(&strict, &trial(Some(0), 0.5, 7), N_CHANNELS)
+            .unwrap();
+        assert!(
+            matches!(d, Decision::Target { class: 0, step, .. } if step == last),
+            "{d:?}"
+        );
+        for (margin, floor) in [(1.5, 0.1), (-0.1, 0.1), (0.5, f64::NAN), (0.5, -1.0)] {
+            assert!(
+                matches!(
+                    stopper.fixed_rule(N_CHANNELS, margin, floor),
+                    Err(StoppingError::Setting { .. })
+                ),
+                "{margin} {floor}"
+            );
+        }
     }
 
     #[test]

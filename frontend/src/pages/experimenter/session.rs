@@ -182,8 +182,14 @@ fn decision_bars(d: &DecisionView) -> impl IntoView + use<> {
 pub fn mirror_panel(mirror: RwSignal<Option<Mirror>>, now_server_us: Now) -> impl IntoView {
     let view_now = move || {
         mirror.with(|m| {
-            m.as_ref()
-                .map(|m| dashboard::mirror_view(&m.screen, m.at_server_us, now_server_us.get()))
+            m.as_ref().map(|m| {
+                dashboard::mirror_view(
+                    &m.screen,
+                    m.at_server_us,
+                    &m.scene_object_ids,
+                    now_server_us.get(),
+                )
+            })
         })
     };
     // Only the text part follows the clock; the image is set when the mirror changes.
@@ -250,12 +256,9 @@ pub fn mirror_panel(mirror: RwSignal<Option<Mirror>>, now_server_us: Now) -> imp
     }
 }
 
-/// Start / pause / resume, accept or reject a waiting proposal, override the latest decision.
-pub fn session_controls(
-    status: Status,
-    mirror: RwSignal<Option<Mirror>>,
-    send: SendControl,
-) -> impl IntoView {
+/// Start / pause / resume, accept or reject a waiting proposal, override the decision being
+/// made by one of its options (the server lists them in its index order).
+pub fn session_controls(status: Status, send: SendControl) -> impl IntoView {
     let task = RwSignal::new("WipeSpill".to_owned());
     let start = move || {
         run(
@@ -284,13 +287,11 @@ pub fn session_controls(
             <button id="resume-session" on:click=move |_| run(send, ControlCommand::ResumeSession)>"Resume"</button>
             {move || {
                 let choice = status.with(|s| {
-                    s.as_ref().map_or(dashboard::OverrideChoice::None, |s| {
-                        mirror.with(|m| dashboard::override_choice(s, m.as_ref().map(|m| &m.screen)))
-                    })
+                    s.as_ref().map_or(dashboard::OverrideChoice::None, dashboard::override_choice)
                 });
                 match choice {
                     dashboard::OverrideChoice::None => ().into_any(),
-                    dashboard::OverrideChoice::Confirm { proposal } => {
+                    dashboard::OverrideChoice::Confirm { proposal, labels, proposed } => {
                         view! {
                             <span class="decide">
                                 <button
@@ -308,6 +309,25 @@ pub fn session_controls(
                                 >
                                     "Reject"
                                 </button>
+                                // The decision's options, the proposed one marked (while it
+                                // waits, an override can only accept or reject it).
+                                <span class="options">
+                                    {labels
+                                        .into_iter()
+                                        .enumerate()
+                                        .map(|(index, label)| {
+                                            view! {
+                                                <span
+                                                    class="option"
+                                                    data-index=index.to_string()
+                                                    data-proposed=(proposed == Some(index)).to_string()
+                                                >
+                                                    {label}
+                                                </span>
+                                            }
+                                        })
+                                        .collect_view()}
+                                </span>
                             </span>
                         }
                             .into_any()
