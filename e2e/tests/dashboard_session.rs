@@ -568,6 +568,8 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
         s.confirm_countdown_s = 4;
         s.calibration_blocks = 1;
         s.calibration_trials_per_class = 4;
+        s.mi2_calibration_blocks = 1;
+        s.mi2_calibration_trials_per_class = 4;
         s.calibration_cue_s = 2.5;
         s.calibration_record_s = 2.0;
     })
