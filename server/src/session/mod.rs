@@ -364,6 +364,61 @@ pub(crate) fn shown_flicker(
 /// How long "Look at the ..." shows before each calibration flicker, s.
 const SSVEP_CUE_S: f64 = 1.5;
 
+/// Tries of a calibration flicker the display refuses (a refresh measured while the page
+/// stalled) before the calibration gives up.
+const FLICKER_TRIES: u32 = 3;
+
+/// One calibration flicker of every target; a refused one is tried again (a second later), a
+/// stopped one ends the calibration.
+async fn flicker_trial(
+    stimulus: &Arc<Stimulus>,
+    cfg: &SessionConfig,
+    indices: &[u32],
+    window_s: f64,
+) -> Result<ssvep::FlickerWindow, RunError> {
+    let what = "SSVEP calibration";
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        let started = stimulus.start_flicker(
+            "calibration",
+            Some(indices.to_vec()),
+            cfg.freqs_hz.clone(),
+            cfg.flicker_mode,
+            window_s,
+        );
+        let why = match started {
+            Ok(run_id) => {
+                let record = stimulus.wait_run(run_id).await;
+                if let Some(window) = record.as_ref().and_then(|r| shown_flicker(stimulus, r)) {
+                    return Ok(window);
+                }
+                match record.map(|r| r.outcome) {
+                    Some(RunOutcome::Refused { reason }) => reason,
+                    outcome => {
+                        return Err(RunError::Incomplete {
+                            what,
+                            outcome: outcome
+                                .map_or("vanished from the log".into(), |o| format!("{o:?}")),
+                        });
+                    }
+                }
+            }
+            Err(reason) => reason,
+        };
+        if tries >= FLICKER_TRIES {
+            return Err(RunError::Refused { what, reason: why });
+        }
+        stimulus.hub().log(
+            LogLevel::Warn,
+            format!(
+                "{what}: flicker refused ({why}); trying again (try {tries} of {FLICKER_TRIES})"
+            ),
+        );
+        tokio::time::sleep(Duration::from_secs(1)).await;
+    }
+}
+
 /// The SSVEP calibration: `[session] ssvep_calibration_trials_per_freq` blocks of one flicker
 /// per frequency (the cued target rotating), each after "Look at the OBJECT", on the tabletop
 /// scene's first objects at `freqs_hz` (the what-stage's order, so each frequency keeps its
@@ -486,27 +541,12 @@ async fn ssvep_trials(
         if simulated {
             live.set_sim_intent(participant::looking_at(indices[class]));
         }
-        let run_id = stimulus
-            .start_flicker(
-                "calibration",
-                Some(indices.clone()),
-                cfg.freqs_hz.clone(),
-                cfg.flicker_mode,
-                window_s,
-            )
-            .map_err(|reason| RunError::Refused { what, reason })?;
-        let record = stimulus.wait_run(run_id).await;
-        live.set_sim_intent(LiveIntent::default());
-        let Some(window) = record.as_ref().and_then(|r| shown_flicker(stimulus, r)) else {
-            return Err(RunError::Incomplete {
-                what,
-                outcome: record.map_or("vanished from the log".into(), |r| {
-                    format!("{:?}", r.outcome)
-                }),
-            });
-        };
+        let window = flicker_trial(stimulus, cfg, &indices, window_s).await?;
         presented_hz.clone_from(&window.freqs_hz);
+        // The simulator makes the flicker's last samples only once the page's frame log is in,
+        // with the intent it has then: the participant looks until the EEG covers the flicker.
         wait_for_eeg(live.eeg(), window.end_us, Duration::from_secs(5)).await;
+        live.set_sim_intent(LiveIntent::default());
         let x = ssvep::flicker_eeg(live.eeg(), &window, Channels::AnyOf(&eeg.ssvep_channels))
             .map_err(|e| CalibrationError::SsvepTrial {
                 index: i,
