@@ -21,6 +21,7 @@ pub struct Config {
     pub eeg: EegConfig,
     pub stimulus: StimulusConfig,
     pub sim: SimSection,
+    pub replay: ReplaySection,
     pub recording: RecordingConfig,
     pub lsl: LslConfig,
     pub log: LogConfig,
@@ -246,6 +247,20 @@ pub struct SimSection {
     pub clench: bool,
     /// SSVEP amplitude at occipital sites, µV, in 0..=100.
     pub ssvep_uv: f64,
+}
+
+/// The replay participant of `eeg.source = "replay"`: recorded trials answer its intent.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ReplaySection {
+    /// Labelled motor-imagery trials with a `rest` class (`.npz`): the stream's channels and rate.
+    pub mi_trials: PathBuf,
+    /// Labelled SSVEP trials (`.npz`) whose channels the MI set also has.
+    pub ssvep_trials: PathBuf,
+    /// Seed of the synthetic EMG of a clench.
+    pub seed: u64,
+    /// EMG amplitude of a clench at temporal sites, µV.
+    pub emg_uv: f64,
 }
 
 /// `sim.look_at`: `"none"`, `"target:N"` (target N of whatever flicker runs, as the participant
@@ -590,6 +605,12 @@ impl Config {
             return Err(bad(
                 "sim.ssvep_uv",
                 format!("{} is outside 0..=100 µV", self.sim.ssvep_uv),
+            ));
+        }
+        if !(self.replay.emg_uv.is_finite() && (0.0..=1000.0).contains(&self.replay.emg_uv)) {
+            return Err(bad(
+                "replay.emg_uv",
+                format!("{} is outside 0..=1000 µV", self.replay.emg_uv),
             ));
         }
         if let Err(e) = tracing_subscriber::EnvFilter::try_new(&self.log.filter) {

@@ -113,7 +113,8 @@ struct DemoArgs {
     task: String,
     #[arg(long, default_value = "config/tasks")]
     tasks_dir: PathBuf,
-    /// `sim` (the simulated EEG participant) or `replay` (recorded trials; not built yet).
+    /// `sim` (the simulated EEG participant) or `replay` (real recorded trials answer the same
+    /// scripted intent; `[replay]` names the sets).
     #[arg(long, default_value = "sim")]
     participant: String,
     /// Open the participant page in headless Chromium (otherwise open the printed URL).

@@ -41,8 +41,21 @@ pub trait Luminance: Send + Sync + std::fmt::Debug {
     /// (server clock); `None` when nothing was on screen for it then: no frame within
     /// [`STALE_US`], nothing flickering on that frame, or no such target.
     fn intensity(&self, target: TargetRef, t_us: i64) -> Option<f32>;
+    /// The flicker `target` belongs to on the frame presented last at or before `t_us`: its
+    /// frequency and when that flicker's first frame was presented. `None` when `target` was
+    /// not flickering then (as for [`Luminance::intensity`]) or its frequency is not known.
+    fn flicker(&self, target: TargetRef, t_us: i64) -> Option<FlickerOnScreen>;
     /// Presentation time of the newest frame received from the followed page, if any.
     fn covered_until_us(&self) -> Option<i64>;
+}
+
+/// A flicker as the page presented it: what a participant replayed from recorded trials
+/// needs to start the matching trial at the flicker's onset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlickerOnScreen {
+    pub freq_hz: f64,
+    /// Presentation time of the flicker screen's first frame, server clock.
+    pub onset_us: i64,
 }
 
 #[derive(Debug)]
@@ -57,8 +70,9 @@ struct Inner {
     /// The page followed, and when (server clock) it last sent frames.
     follow: Option<(ClientId, i64)>,
     frames: VecDeque<Frame>,
-    /// Flicker screen seq → the scene object index of each target, in target order.
-    flickers: BTreeMap<u32, Vec<u32>>,
+    /// Flicker screen seq → the scene object index and frequency of each target, in target
+    /// order.
+    flickers: BTreeMap<u32, Vec<(u32, f64)>>,
 }
 
 /// The bounded history of presented frames of the followed participant page.
@@ -82,9 +96,13 @@ impl FrameFeed {
     /// A flicker screen went out as `seq` with these targets.
     pub fn flicker_screen(&self, seq: u32, targets: &[FlickerTarget]) {
         let mut inner = self.lock();
-        inner
-            .flickers
-            .insert(seq, targets.iter().map(|t| t.object_index).collect());
+        inner.flickers.insert(
+            seq,
+            targets
+                .iter()
+                .map(|t| (t.object_index, t.freq_hz))
+                .collect(),
+        );
         while inner.flickers.len() > FLICKERS_KEPT {
             inner.flickers.pop_first();
         }
@@ -132,24 +150,53 @@ impl FrameFeed {
     }
 }
 
-impl Luminance for FrameFeed {
-    fn intensity(&self, target: TargetRef, t_us: i64) -> Option<f32> {
-        let inner = self.lock();
-        // The last frame presented at or before t_us.
-        let after = inner.frames.partition_point(|f| f.t_us <= t_us);
-        let frame = inner.frames.get(after.checked_sub(1)?)?;
-        if t_us - frame.t_us > STALE_US {
-            return None;
-        }
-        let k = match target {
-            TargetRef::Index(k) => k,
-            TargetRef::Object(object) => inner
+impl Inner {
+    /// The frame presented last at or before `t_us`, and its index, unless it is stale.
+    fn frame_at(&self, t_us: i64) -> Option<(usize, &Frame)> {
+        let after = self.frames.partition_point(|f| f.t_us <= t_us);
+        let k = after.checked_sub(1)?;
+        let frame = self.frames.get(k)?;
+        (t_us - frame.t_us <= STALE_US).then_some((k, frame))
+    }
+
+    /// Which of `frame`'s targets `target` is.
+    fn target_index(&self, frame: &Frame, target: TargetRef) -> Option<usize> {
+        match target {
+            TargetRef::Index(k) => Some(k),
+            TargetRef::Object(object) => self
                 .flickers
                 .get(&frame.screen_seq)?
                 .iter()
-                .position(|&o| o == object)?,
-        };
+                .position(|&(o, _)| o == object),
+        }
+    }
+}
+
+impl Luminance for FrameFeed {
+    fn intensity(&self, target: TargetRef, t_us: i64) -> Option<f32> {
+        let inner = self.lock();
+        let (_, frame) = inner.frame_at(t_us)?;
+        let k = inner.target_index(frame, target)?;
         frame.intensities.get(k).copied()
+    }
+
+    fn flicker(&self, target: TargetRef, t_us: i64) -> Option<FlickerOnScreen> {
+        let inner = self.lock();
+        let (at, frame) = inner.frame_at(t_us)?;
+        let k = inner.target_index(frame, target)?;
+        frame.intensities.get(k)?;
+        let &(_, freq_hz) = inner.flickers.get(&frame.screen_seq)?.get(k)?;
+        // The flicker's first frame: back through the frames of the same screen.
+        let first = inner
+            .frames
+            .range(..=at)
+            .rev()
+            .take_while(|f| f.screen_seq == frame.screen_seq)
+            .last()?;
+        Some(FlickerOnScreen {
+            freq_hz,
+            onset_us: first.t_us,
+        })
     }
 
     fn covered_until_us(&self) -> Option<i64> {
@@ -237,6 +284,14 @@ mod tests {
             None,
             "not flickering"
         );
+        let on = FlickerOnScreen {
+            freq_hz: 10.0,
+            onset_us: 50_001,
+        };
+        assert_eq!(feed.flicker(TargetRef::Object(1), 90_000), Some(on));
+        assert_eq!(feed.flicker(TargetRef::Index(0), 50_001), Some(on));
+        assert_eq!(feed.flicker(TargetRef::Object(0), 90_000), None);
+        assert_eq!(feed.flicker(TargetRef::Object(1), 20_000), None, "blank");
     }
 
     #[test]

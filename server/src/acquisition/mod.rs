@@ -10,5 +10,6 @@ pub mod montage;
 pub mod record;
 pub mod recorded;
 pub mod replay;
+pub mod replay_participant;
 pub mod ring;
 pub mod sim;

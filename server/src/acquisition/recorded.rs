@@ -38,6 +38,11 @@ impl RecordedResponses {
         }
     }
 
+    /// The labelled set the trials come from.
+    pub fn set(&self) -> &TrialSet {
+        &self.set
+    }
+
     /// The class of the set that answers `intent`: the stimulus frequency looked at (within
     /// 0.05 Hz), else the imagined movement by class name, else a `rest` class.
     pub fn class_for(&self, intent: &Intent) -> Result<usize, SourceError> {
@@ -62,16 +67,21 @@ impl RecordedResponses {
     /// are handed out again from the first (the marker says so).
     pub fn respond(&mut self, intent: &Intent) -> Result<(usize, bool), SourceError> {
         let class = self.class_for(intent)?;
-        let trials = &self.by_class[class];
-        if trials.is_empty() {
-            return Err(SourceError::Empty {
-                what: format!(
-                    "class {} of {}",
-                    self.set.class_names[class],
-                    self.set.source.display()
-                ),
-            });
-        }
+        self.respond_class(class)
+    }
+
+    /// The next unused trial of `class` (index into the set's classes), and whether the class
+    /// had been used up and starts over.
+    pub fn respond_class(&mut self, class: usize) -> Result<(usize, bool), SourceError> {
+        let name = self.set.class_names.get(class).map_or("?", String::as_str);
+        let trials = match self.by_class.get(class) {
+            Some(t) if !t.is_empty() => t,
+            _ => {
+                return Err(SourceError::Empty {
+                    what: format!("class {class} ({name}) of {}", self.set.source.display()),
+                });
+            }
+        };
         let k = self.used[class];
         self.used[class] += 1;
         Ok((trials[k % trials.len()], k >= trials.len()))

@@ -124,6 +124,12 @@ struct Weights {
     motor: [f64; 3],
 }
 
+/// How strongly a clench's EMG reaches the 10-10 site `name` (1 at temporal and lateral
+/// frontal sites).
+pub(super) fn emg_weight(name: &str) -> f64 {
+    weights(name).emg
+}
+
 fn weights(name: &str) -> Weights {
     let site = name.trim().trim_matches('.').to_ascii_uppercase();
     let occipital = site.starts_with('O') || site.starts_with("PO") || site == "IZ";

@@ -26,6 +26,7 @@ use crate::acquisition::lsl_source::LslSource;
 use crate::acquisition::replay::{
     Chunk, Pace, Replay, Source, SourceError, SourceNote, StreamInfo,
 };
+use crate::acquisition::replay_participant::{ReplayParticipant, ReplaySettings};
 use crate::acquisition::ring::{RingError, StreamEvent, StreamRing};
 use crate::acquisition::sim::{LiveIntent, SimConfig, Simulator};
 use crate::hub::Hub;
@@ -270,6 +271,7 @@ pub(super) struct Acquire {
     pub recorder: Arc<Recorder>,
     pub feed: Arc<FrameFeed>,
     pub sim: SimConfig,
+    pub replay: crate::config::ReplaySection,
     pub intent: Arc<Mutex<LiveIntent>>,
     pub stop: Arc<AtomicBool>,
 }
@@ -431,6 +433,17 @@ impl Acquire {
             };
             return Ok((Box::new(paced), "volts"));
         }
+        if spec == "replay" {
+            let participant = self.replay_participant(t0_us)?;
+            let paced = PacedSim {
+                latency_us: (self.sim.latency_s * 1e6).round() as i64,
+                sim: participant,
+                clock: Arc::clone(&self.clock),
+                feed: Arc::clone(&self.feed),
+                stop: Arc::clone(&self.stop),
+            };
+            return Ok((Box::new(paced), "volts"));
+        }
         if let Some(query) = spec.strip_prefix("lsl:") {
             let lsl = Lsl::load_default().map_err(|e| e.to_string())?;
             let source = LslSource::open_on(lsl, query, LSL_RESOLVE_S, Arc::clone(&self.clock))
@@ -441,7 +454,27 @@ impl Acquire {
         if let Some(path) = spec.strip_prefix("file:") {
             return open_file(Path::new(path), t0_us).map(|s| (s, "volts"));
         }
-        Err("expected sim, file:PATH or lsl:PROP=VALUE".into())
+        Err("expected sim, replay, file:PATH or lsl:PROP=VALUE".into())
+    }
+
+    /// The replay participant of `[replay]`, following the live intent and the page's frames.
+    fn replay_participant(&self, t0_us: i64) -> Result<ReplayParticipant, String> {
+        let read = |key: &str, path: &Path| {
+            crate::recording::npz::read_trials(path)
+                .map_err(|e| format!("replay.{key} = {}: {e}", path.display()))
+        };
+        let mi = read("mi_trials", &self.replay.mi_trials)?;
+        let ssvep = read("ssvep_trials", &self.replay.ssvep_trials)?;
+        let settings = ReplaySettings {
+            seed: self.replay.seed,
+            emg_v: self.replay.emg_uv * 1e-6,
+            latency_s: self.sim.latency_s,
+            chunk_s: self.sim.chunk_s,
+        };
+        let luminance: Arc<dyn Luminance> = self.feed.clone();
+        ReplayParticipant::new(mi, ssvep, &settings, Arc::clone(&self.intent), t0_us)
+            .map(|p| p.with_luminance(luminance))
+            .map_err(|e| e.to_string())
     }
 
     /// Chunks into the ring and the recording until the source ends (`Ok`) or fails.
@@ -667,15 +700,32 @@ fn open_file(path: &Path, t0_us: i64) -> Result<Box<dyn Source>, String> {
 /// The simulator at 1× real time: a chunk is released once its last sample is due on the server
 /// clock and the participant page's frames its eye needs (one latency before) have arrived, or
 /// [`SIM_HOLD_US`] later without them.
-struct PacedSim {
-    sim: Simulator,
+struct PacedSim<S> {
+    sim: S,
     clock: Arc<dyn Clock>,
     feed: Arc<FrameFeed>,
     latency_us: i64,
     stop: Arc<AtomicBool>,
 }
 
-impl Source for PacedSim {
+/// A participant source that says when its next chunk ends, so it can be paced.
+trait Participant: Source {
+    fn next_chunk_last_us(&self) -> Option<i64>;
+}
+
+impl Participant for Simulator {
+    fn next_chunk_last_us(&self) -> Option<i64> {
+        Simulator::next_chunk_last_us(self)
+    }
+}
+
+impl Participant for ReplayParticipant {
+    fn next_chunk_last_us(&self) -> Option<i64> {
+        Some(ReplayParticipant::next_chunk_last_us(self))
+    }
+}
+
+impl<S: Participant> Source for PacedSim<S> {
     fn info(&self) -> &StreamInfo {
         self.sim.info()
     }

@@ -147,7 +147,8 @@ impl Live {
         let feed = Arc::new(FrameFeed::new());
         let spec = config.eeg.source.clone();
         let eeg = Arc::new(EegStream::new(&spec));
-        let is_sim = spec == "sim";
+        // Both simulated participants follow a live intent.
+        let is_sim = spec == "sim" || spec == "replay";
         let intent = Arc::new(Mutex::new(intent));
         let stop = Arc::new(AtomicBool::new(false));
         let sim = SimConfig {
@@ -165,6 +166,7 @@ impl Live {
             recorder: Arc::clone(&recorder),
             feed: Arc::clone(&feed),
             sim,
+            replay: config.replay.clone(),
             intent: Arc::clone(&intent),
             stop: Arc::clone(&stop),
         };

@@ -1,5 +1,7 @@
 //! `noir demo`: a whole session without a human. The server runs with the simulated EEG
-//! participant; a participant page (headless Chromium with `--headless`, or a browser the user
+//! participant (`--participant sim`) or the replay participant, whose EEG is real recorded
+//! trials answering the same scripted intent (`--participant replay`, `[replay]`); a
+//! participant page (headless Chromium with `--headless`, or a browser the user
 //! opens) shows the stimuli; the participant is calibrated (or its stored models are reused),
 //! then solves the task by "brain signals" following the task's reference solution; the report
 //! and the XDF recording go into the report folder.
@@ -23,7 +25,7 @@ use crate::tasks::tasks_check;
 pub enum DemoParticipant {
     /// The simulated EEG participant, following the reference solution.
     Sim,
-    /// Recorded trials answering the script (not built yet).
+    /// Recorded trials answering the script (`[replay]`).
     Replay,
 }
 
@@ -64,8 +66,12 @@ pub enum DemoError {
     Task(#[from] tasks_check::TaskError),
     #[error(transparent)]
     Start(#[from] crate::StartError),
-    #[error("the replay participant is not built yet: use --participant sim")]
-    ReplayNotBuilt,
+    #[error("the replay participant's SSVEP set (replay.ssvep_trials)")]
+    ReplaySet(#[source] Box<crate::recording::RecordingError>),
+    #[error(
+        "the replay participant's SSVEP set {path} has {n} stimulus frequencies; the session flickers 2 to 4"
+    )]
+    ReplayFreqs { path: PathBuf, n: usize },
     #[error("Chromium: {0}")]
     Browser(String),
     #[error("no participant page connected within {0:?}")]
@@ -170,8 +176,42 @@ pub fn write_report(
     Ok((md, html, json))
 }
 
-/// The participant whose models the demo stores and reuses.
+/// The participants whose models the demo stores and reuses.
 pub const SIM_PARTICIPANT: &str = "sim";
+pub const REPLAY_PARTICIPANT: &str = "replay";
+
+impl DemoParticipant {
+    /// Whose models these are.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sim => SIM_PARTICIPANT,
+            Self::Replay => REPLAY_PARTICIPANT,
+        }
+    }
+}
+
+/// The session settings the replay participant's SSVEP set asks for: its frequencies (so each
+/// flicker has recorded responses), its channels for CCA and its mains frequency for the notch;
+/// a sampled sine flicker, since 13, 17 or 21 Hz are no whole number of frames at 60 Hz.
+fn use_replay_sets(config: &mut Config) -> Result<(), DemoError> {
+    let path = config.replay.ssvep_trials.clone();
+    let set =
+        crate::recording::npz::read_trials(&path).map_err(|e| DemoError::ReplaySet(Box::new(e)))?;
+    if !(2..=4).contains(&set.freqs_hz.len()) {
+        return Err(DemoError::ReplayFreqs {
+            path,
+            n: set.freqs_hz.len(),
+        });
+    }
+    config.eeg.source = "replay".into();
+    config.session.freqs_hz = set.freqs_hz.clone();
+    config.session.flicker_mode = noir_protocol::stimulus::FlickerMode::Sine;
+    config.eeg.ssvep_channels = set.ch_names.clone();
+    if let Some(line_hz) = set.line_freq_hz() {
+        config.eeg.line_hz = line_hz;
+    }
+    Ok(())
+}
 
 /// Run the demo; `on_ready` gets the participant and experimenter URLs once the server is up.
 pub async fn run_demo(
@@ -179,11 +219,11 @@ pub async fn run_demo(
     opts: &DemoOptions,
     on_ready: impl FnOnce(&str, &str),
 ) -> Result<DemoOutcome, DemoError> {
-    if opts.participant == DemoParticipant::Replay {
-        return Err(DemoError::ReplayNotBuilt);
-    }
     let task = tasks_check::load_task(&opts.tasks_dir, &opts.task)?;
     config.eeg.source = "sim".into();
+    if opts.participant == DemoParticipant::Replay {
+        use_replay_sets(&mut config)?;
+    }
     config.sim.look_at = LookAt::Nothing;
     config.stimulus.startup_scene = "none".into();
     config.recording.dir = opts.report_dir.clone();
@@ -233,7 +273,10 @@ async fn session(
     tokio::time::sleep(Duration::from_secs(2)).await;
     hub.log(
         LogLevel::Info,
-        "demo: the simulated participant needs no photosensitivity briefing".into(),
+        format!(
+            "demo: the {} participant needs no photosensitivity briefing",
+            opts.participant.name()
+        ),
     );
     stimulus.control("demo", ControlCommand::AcknowledgePhotosensitivity);
     super::announce(&hub, &task.name);
@@ -241,10 +284,10 @@ async fn session(
     let mut models = if opts.recalibrate {
         Models::default()
     } else {
-        Models::load(models_dir, SIM_PARTICIPANT)?
+        Models::load(models_dir, opts.participant.name())?
     };
     super::calibrate_missing(&mut models, &live, &stimulus, config, true).await?;
-    models.save(models_dir, SIM_PARTICIPANT)?;
+    models.save(models_dir, opts.participant.name())?;
     let mut script = Script::new(task.solution.clone());
     script.poses = task.poses.clone();
     script.first_look_wrong = opts.first_look_wrong.clone();

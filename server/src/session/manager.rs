@@ -95,7 +95,8 @@ impl SessionManager {
     }
 
     async fn run(self: Arc<Self>, task: tasks_check::Task, inputs: mpsc::UnboundedReceiver<Input>) {
-        let simulated = self.config.eeg.source == "sim";
+        // A simulated or replay participant follows a live intent; a person decides.
+        let simulated = self.live.sim_intent().is_some();
         let participant = &self.config.session.participant;
         let cfg = &self.config.session;
         let warn = |text: String| self.hub.log(LogLevel::Warn, text);
