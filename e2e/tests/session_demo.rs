@@ -4,8 +4,8 @@
 //! simulated brain signals through the real page, decoders and simulated robot, with one wrong
 //! selection rejected by clench and one running skill stopped by clench. The goal holds, every stage is in the XDF
 //! recording, the report is complete, and the fitted models are stored. Then, with those
-//! models: WipeSpill resumed from the journal of a killed run (its cursor in NOIR 2.0's planar
-//! mode), and the Tiago's TrashDisposal.
+//! models, WipeSpill resumed from the journal of a killed run, its cursor in NOIR 2.0's planar
+//! mode. (A Tiago task runs in `session_replay.rs`, on recorded EEG.)
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
@@ -209,18 +209,5 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
     );
     assert!(md.contains("| plane |"), "no planar cursor decisions: {md}");
 
-    // A Tiago task with the same participant: the camera over the floor plan, drive to the can,
-    // pick it, drive to the trash can, drop it in.
-    let opts = DemoOptions {
-        task: "TrashDisposal".into(),
-        report_dir: dir.join("tiago"),
-        ..opts
-    };
-    let outcome = run_demo(quick_config(&models_dir), &opts, |_, _| {})
-        .await
-        .unwrap();
-    assert!(outcome.solved, "TrashDisposal: {:?}", outcome.failure);
-    let md = std::fs::read_to_string(&outcome.report_md).unwrap();
-    assert!(md.contains("| TrashDisposal | yes | 4 |"), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
 }
