@@ -133,7 +133,12 @@ pub fn open_headless(url: &str) -> Result<Browser, DemoError> {
         .ok_or_else(|| {
             DemoError::Browser("not found: run scripts/setup (installs Debian's chromium)".into())
         })?;
-    let profile = std::env::temp_dir().join(format!("noir-demo-chromium-{}", std::process::id()));
+    // One profile per browser: Chromium hands a URL for a profile in use to the browser
+    // already running it, and two demos may run in one process (the e2e tests do).
+    static OPENED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = OPENED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let profile =
+        std::env::temp_dir().join(format!("noir-demo-chromium-{}-{n}", std::process::id()));
     let child = Process::new(chromium)
         .args(CHROMIUM_ARGS)
         .args(["--enable-unsafe-swiftshader", "--remote-debugging-port=0"])

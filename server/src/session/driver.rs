@@ -127,6 +127,9 @@ pub struct SessionLog {
     /// Steps an earlier (killed) run had completed, restored from the journal.
     pub resumed_after_steps: usize,
     pub models: ModelSummary,
+    /// The EEG the decisions were made on: the open stream's name (for the replay participant
+    /// it names the recorded sets), else `eeg.source`.
+    pub eeg_source: String,
 }
 
 impl SessionLog {
@@ -143,6 +146,7 @@ impl SessionLog {
             goal_atoms: Vec::new(),
             resumed_after_steps: 0,
             models,
+            eeg_source: String::new(),
         }
     }
 }
@@ -398,8 +402,15 @@ impl Runner {
             emg_margin: summary.emg_margin,
             ..super::new_status(&task.name, "idle", String::new(), now)
         };
+        let eeg_source = live
+            .eeg()
+            .info()
+            .map_or_else(|| live.eeg().spec().to_owned(), |i| i.name);
         Ok(Runner {
-            log: SessionLog::new(&task.name, now, summary),
+            log: SessionLog {
+                eeg_source,
+                ..SessionLog::new(&task.name, now, summary)
+            },
             hub,
             stimulus,
             live,

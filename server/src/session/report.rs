@@ -149,6 +149,9 @@ fn num(v: Option<f64>, digits: usize) -> String {
 pub fn markdown(log: &SessionLog, m: &Metrics) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# NOIR session report: {}\n", m.task);
+    if !log.eeg_source.is_empty() {
+        let _ = writeln!(s, "EEG: {}\n", log.eeg_source);
+    }
     let _ = writeln!(
         s,
         "| task | solved | horizon (skills) | skills run | attempts until success | task time (s) | human time share |"
