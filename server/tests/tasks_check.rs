@@ -84,6 +84,20 @@ fn wiping_elsewhere_leaves_the_spill() {
 }
 
 #[test]
+fn the_spill_wiped_with_the_sponge_still_in_hand_is_not_done() {
+    // A wipe stopped with the sponge pressed onto the table has it "on" the table: only
+    // letting go of it finishes the task.
+    let (solved, atoms) = run_with("WipeSpill", |s| {
+        s.pop();
+    });
+    assert!(!solved);
+    assert!(
+        atoms.contains(&"(grasped agent.n.01_1 sponge.n.01_1) = true".to_string()),
+        "{atoms:?}"
+    );
+}
+
+#[test]
 fn pouring_beside_the_cup_leaves_it_empty() {
     let (solved, atoms) = run_with("PourTea", |s| {
         s[1] = SkillCommand::Pouring {
