@@ -24,6 +24,21 @@ use noir_server::config::CursorMode;
 use noir_server::recording::xdf::{XdfFile, XdfValues, read_xdf};
 use noir_server::session::demo::{DemoOptions, DemoParticipant, run_demo};
 
+/// A fresh scratch folder for the `name` session, once logging is on; `None` (having said
+/// what is skipped) without Chromium.
+fn scratch(name: &str) -> Option<std::path::PathBuf> {
+    init_test_logging();
+    if !std::path::Path::new("/usr/bin/chromium").exists() {
+        eprintln!(
+            "SKIPPED: the {name} session e2e, because /usr/bin/chromium is not installed (scripts/setup installs it)"
+        );
+        return None;
+    }
+    let dir = std::env::temp_dir().join(format!("noir-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    Some(dir)
+}
+
 /// The paper's windows, shortened so the whole session takes a few minutes.
 fn quick_config(models_dir: &std::path::Path) -> Config {
     let mut config = Config::embedded().unwrap();
@@ -49,15 +64,7 @@ fn quick_config(models_dir: &std::path::Path) -> Config {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
-    init_test_logging();
-    if !std::path::Path::new("/usr/bin/chromium").exists() {
-        eprintln!(
-            "SKIPPED: the demo session e2e, because /usr/bin/chromium is not installed (scripts/setup installs it)"
-        );
-        return;
-    }
-    let dir = std::env::temp_dir().join(format!("noir-e2e-demo-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let Some(dir) = scratch("demo") else { return };
     let models_dir = dir.join("models");
     let report_dir = dir.join("report");
     let opts = DemoOptions {
@@ -237,10 +244,11 @@ fn replay_config(
     let mut config = quick_config(models_dir);
     config.replay.mi_trials = mi.to_owned();
     config.replay.ssvep_trials = ssvep.to_owned();
+    // Most decisions are the cursor's, on the 2-class model: it gets the longer calibration.
     let s = &mut config.session;
     s.ssvep_window_s = 4.0;
-    s.calibration_blocks = 2;
-    s.mi2_calibration_trials_per_class = 6;
+    s.mi2_calibration_blocks = 2;
+    s.mi2_calibration_trials_per_class = 8;
     config
 }
 
@@ -258,21 +266,13 @@ fn strings<'a>(xdf: &'a XdfFile, name: Option<&str>) -> Vec<&'a str> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
-    init_test_logging();
-    if !std::path::Path::new("/usr/bin/chromium").exists() {
-        eprintln!(
-            "SKIPPED: the replay session e2e, because /usr/bin/chromium is not installed (scripts/setup installs it)"
-        );
-        return;
-    }
     let Some((mi, ssvep)) = sets() else {
         eprintln!(
             "SKIPPED: the replay session e2e, because ../shared/data/eeg/npz (physionet_S001_4class.npz, kalunga_s01_k1.npz) is not beside the checkout"
         );
         return;
     };
-    let dir = std::env::temp_dir().join(format!("noir-e2e-replay-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let Some(dir) = scratch("replay") else { return };
     let models_dir = dir.join("models");
     let opts = DemoOptions {
         task: "WipeSpill".into(),
