@@ -887,8 +887,8 @@ impl Runner {
                 return Ok(Event::ObjectsRanked { ranked: Vec::new() });
             }
         };
-        self.rest();
         if self.override_pending.is_some() {
+            self.rest();
             // The experimenter decided (and ended the flicker): nothing to decode.
             return Ok(Event::ObjectsRanked { ranked: Vec::new() });
         }
@@ -896,13 +896,17 @@ impl Runner {
             .as_ref()
             .and_then(|r| super::shown_flicker(&self.stimulus, r))
         else {
+            self.rest();
             self.failed(
                 "flicker",
                 format!("the flicker did not complete: {record:?}"),
             )?;
             return Ok(Event::ObjectsRanked { ranked: Vec::new() });
         };
+        // The participant keeps looking until the EEG covers the flicker: a simulated one's
+        // EEG is made as the page's frames arrive, after the flicker has ended on screen.
         wait_for_eeg(self.live.eeg(), window.end_us, EEG_WAIT).await;
+        self.rest();
         let trca = self.models.ssvep.as_ref();
         match ssvep::decode_with(
             self.live.eeg(),
