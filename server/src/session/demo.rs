@@ -66,8 +66,14 @@ pub enum DemoError {
     Task(#[from] tasks_check::TaskError),
     #[error(transparent)]
     Start(#[from] crate::StartError),
-    #[error("the replay participant's SSVEP set (replay.ssvep_trials)")]
-    ReplaySet(#[source] Box<crate::recording::RecordingError>),
+    #[error("the replay participant's trials ({key})")]
+    ReplaySet {
+        key: &'static str,
+        #[source]
+        source: Box<crate::recording::RecordingError>,
+    },
+    #[error("the replay participant ([replay])")]
+    Replay(#[from] crate::acquisition::replay_participant::ReplayParticipantError),
     #[error(
         "the replay participant's SSVEP set {path} has {n} stimulus frequencies; the session flickers 2 to 4"
     )]
@@ -199,15 +205,35 @@ impl DemoParticipant {
 /// flicker has recorded responses), its channels for CCA and its mains frequency for the notch;
 /// a sampled sine flicker, since 13, 17 or 21 Hz are no whole number of frames at 60 Hz.
 fn use_replay_sets(config: &mut Config) -> Result<(), DemoError> {
-    let path = config.replay.ssvep_trials.clone();
-    let set =
-        crate::recording::npz::read_trials(&path).map_err(|e| DemoError::ReplaySet(Box::new(e)))?;
+    let read = |key: &'static str, path: &Path| {
+        crate::recording::npz::read_trials(path).map_err(|e| DemoError::ReplaySet {
+            key,
+            source: Box::new(e),
+        })
+    };
+    let mi = read("replay.mi_trials", &config.replay.mi_trials)?;
+    let set = read("replay.ssvep_trials", &config.replay.ssvep_trials)?;
     if !(2..=4).contains(&set.freqs_hz.len()) {
         return Err(DemoError::ReplayFreqs {
-            path,
+            path: config.replay.ssvep_trials.clone(),
             n: set.freqs_hz.len(),
         });
     }
+    // The checks the live source makes (a rest class, the SSVEP sites in the MI montage), now,
+    // rather than as a source the acquisition thread keeps reopening.
+    let settings = crate::acquisition::replay_participant::ReplaySettings {
+        seed: config.replay.seed,
+        emg_v: config.replay.emg_uv * 1e-6,
+        latency_s: 0.0,
+        chunk_s: 0.04,
+    };
+    crate::acquisition::replay_participant::ReplayParticipant::new(
+        mi,
+        set.clone(),
+        &settings,
+        Arc::default(),
+        0,
+    )?;
     config.eeg.source = "replay".into();
     config.session.freqs_hz = set.freqs_hz.clone();
     config.session.flicker_mode = noir_protocol::stimulus::FlickerMode::Sine;
@@ -311,4 +337,68 @@ async fn session(
     .with_journal(journal)?;
     let (log, result) = runner.run().await;
     Ok((log, result.err().map(|e| e.to_string())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fixture(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures")
+            .join(name)
+    }
+
+    /// The whole error chain, as `noir` prints it.
+    fn chain(e: &dyn std::error::Error) -> String {
+        let mut text = e.to_string();
+        let mut cause = e.source();
+        while let Some(c) = cause {
+            text = format!("{text}: {c}");
+            cause = c.source();
+        }
+        text
+    }
+
+    #[test]
+    fn replay_sets_that_cannot_answer_are_refused_before_the_server_starts() {
+        let mut config = Config::embedded().unwrap();
+        config.replay.mi_trials = "no/such/mi.npz".into();
+        config.replay.ssvep_trials = fixture("kalunga_s01_k1_12trials.npz");
+        let e = use_replay_sets(&mut config).unwrap_err();
+        let text = chain(&e);
+        assert!(
+            text.contains("(replay.mi_trials)") && text.contains("no/such/mi.npz"),
+            "{text}"
+        );
+        // Left and right fists only: nothing answers a participant imagining nothing.
+        config.replay.mi_trials = fixture("physionet_S001_lr_16trials.npz");
+        let e = use_replay_sets(&mut config).unwrap_err();
+        let text = chain(&e);
+        assert!(
+            text.contains("physionet_S001_lr_16trials.npz: no `rest` class"),
+            "{text}"
+        );
+        assert_eq!(config.eeg.source, "sim", "nothing changed");
+
+        let npz = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eeg/npz");
+        let mi = npz.join("physionet_S001_4class.npz");
+        if !mi.is_file() {
+            eprintln!(
+                "SKIPPED: the accepted replay sets, because {} is missing",
+                mi.display()
+            );
+            return;
+        }
+        config.replay.mi_trials = mi;
+        use_replay_sets(&mut config).unwrap();
+        assert_eq!(config.eeg.source, "replay");
+        assert_eq!(
+            config.session.freqs_hz,
+            [13.0, 17.0, 21.0],
+            "the set's rates"
+        );
+        assert_eq!(config.eeg.ssvep_channels.len(), 8);
+        assert_eq!(config.eeg.line_hz, 50.0);
+    }
 }
