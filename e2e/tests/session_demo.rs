@@ -39,6 +39,19 @@ fn scratch(name: &str) -> Option<std::path::PathBuf> {
     Some(dir)
 }
 
+/// Every section of a session report is there.
+fn assert_report_sections(md: &str) {
+    for section in [
+        "## Calibration",
+        "## Decoding per stage",
+        "## Skills",
+        "## Goal",
+        "## Timeline",
+    ] {
+        assert!(md.contains(section), "{section} missing");
+    }
+}
+
 /// The paper's windows, shortened so the whole session takes a few minutes.
 fn quick_config(models_dir: &std::path::Path) -> Config {
     let mut config = Config::embedded().unwrap();
@@ -92,15 +105,7 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
     let md = std::fs::read_to_string(&outcome.report_md).unwrap();
     eprintln!("{md}");
     assert!(md.contains("| WipeSpill | yes | 3 |"), "task row");
-    for section in [
-        "## Calibration",
-        "## Decoding per stage",
-        "## Skills",
-        "## Goal",
-        "## Timeline",
-    ] {
-        assert!(md.contains(section), "{section} missing");
-    }
+    assert_report_sections(&md);
     for stage in [
         "| what |",
         "| how |",
@@ -323,15 +328,7 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
             md.contains(&format!("| {task} | yes | {horizon} |")),
             "task row"
         );
-        for section in [
-            "## Calibration",
-            "## Decoding per stage",
-            "## Skills",
-            "## Goal",
-            "## Timeline",
-        ] {
-            assert!(md.contains(section), "{section} missing");
-        }
+        assert_report_sections(&md);
         for stage in ["| what |", "| confirm |"] {
             assert!(md.contains(stage), "no decoding row {stage}");
         }

@@ -21,18 +21,18 @@
 //! calibration had seen. Consecutive trials are joined by a short raised-cosine cross-fade, so
 //! no step edge adds broadband power.
 
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::PI;
 use std::sync::{Arc, Mutex};
 
 use rand_chacha::ChaCha8Rng;
-use rand_chacha::rand_core::{RngCore, SeedableRng};
+use rand_chacha::rand_core::SeedableRng;
 use rustfft::FftPlanner;
 use rustfft::num_complex::Complex;
 
 use super::frames::Luminance;
 use super::recorded::RecordedResponses;
 use super::replay::{Chunk, Marker, Source, SourceError, StreamInfo};
-use super::sim::{Intent, LiveIntent, emg_weight};
+use super::sim::{Intent, LiveIntent, emg_weight, gauss};
 use crate::recording::TrialSet;
 
 /// Cross-fade between consecutive trials, s.
@@ -272,13 +272,6 @@ pub struct ReplayParticipant {
     ssvep_row: Vec<f64>,
 }
 
-/// Standard normal deviate (Box-Muller, as the simulator draws its EMG).
-fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-    let u = |r: &mut ChaCha8Rng| ((r.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-    let (a, b) = (u(rng), u(rng));
-    (-2.0 * a.ln()).sqrt() * (TAU * b).cos()
-}
-
 /// Settings of a replay participant besides its two sets.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplaySettings {
@@ -290,17 +283,16 @@ pub struct ReplaySettings {
 }
 
 impl ReplayParticipant {
-    /// Build from an MI set (with `rest`) and an SSVEP set, streaming from `t0_us` on the
-    /// server clock and following `intent` at every chunk.
-    pub fn new(
-        mi: TrialSet,
-        ssvep: TrialSet,
-        settings: &ReplaySettings,
-        intent: Arc<Mutex<LiveIntent>>,
-        t0_us: i64,
-    ) -> Result<Self, ReplayParticipantError> {
+    /// Whether the two sets can answer a participant (kinds, trials, a `rest` class, every
+    /// SSVEP site in the MI montage): the `rest` class and the stream channel of each SSVEP
+    /// channel. [`ReplayParticipant::new`] checks this first; callers can check before loading
+    /// anything else.
+    pub fn check(
+        mi: &TrialSet,
+        ssvep: &TrialSet,
+    ) -> Result<(usize, Vec<usize>), ReplayParticipantError> {
         let file = |s: &TrialSet| s.source.display().to_string();
-        for (set, kind) in [(&mi, "mi"), (&ssvep, "ssvep")] {
+        for (set, kind) in [(mi, "mi"), (ssvep, "ssvep")] {
             if !set.kind.starts_with(kind) {
                 return Err(ReplayParticipantError::Kind {
                     file: file(set),
@@ -321,7 +313,7 @@ impl ReplayParticipant {
             .position(|n| n.eq_ignore_ascii_case("rest"))
         else {
             return Err(ReplayParticipantError::NoRest {
-                file: file(&mi),
+                file: file(mi),
                 classes: mi.class_names.join(", "),
             });
         };
@@ -330,11 +322,25 @@ impl ReplayParticipant {
         for name in &ssvep.ch_names {
             let at = mi.ch_names.iter().position(|m| upper(m) == upper(name));
             ssvep_at.push(at.ok_or_else(|| ReplayParticipantError::Channel {
-                file: file(&ssvep),
+                file: file(ssvep),
                 channel: name.clone(),
-                mi_file: file(&mi),
+                mi_file: file(mi),
             })?);
         }
+        Ok((rest, ssvep_at))
+    }
+
+    /// Build from an MI set (with `rest`) and an SSVEP set, streaming from `t0_us` on the
+    /// server clock and following `intent` at every chunk.
+    pub fn new(
+        mi: TrialSet,
+        ssvep: TrialSet,
+        settings: &ReplaySettings,
+        intent: Arc<Mutex<LiveIntent>>,
+        t0_us: i64,
+    ) -> Result<Self, ReplayParticipantError> {
+        let (rest, ssvep_at) = Self::check(&mi, &ssvep)?;
+        let file = |s: &TrialSet| s.source.display().to_string();
         let fs = mi.sfreq_hz;
         let n_out = (ssvep.n_samples as f64 * fs / ssvep.sfreq_hz).round() as usize;
         let mut x_ssvep = Vec::with_capacity(ssvep.n_trials * ssvep.n_channels * n_out);
@@ -574,6 +580,8 @@ impl Source for ReplayParticipant {
 
 #[cfg(test)]
 mod tests {
+    use std::f64::consts::TAU;
+
     use super::*;
     use crate::acquisition::frames::{FrameFeed, TargetRef};
     use crate::acquisition::sim::Imagery;

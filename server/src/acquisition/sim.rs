@@ -124,6 +124,14 @@ struct Weights {
     motor: [f64; 3],
 }
 
+/// Standard normal deviate from `rng` (Box-Muller, two uniforms per value, so the sequence is
+/// simple to reproduce); the replay participant's EMG is drawn the same way.
+pub(super) fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    let u = |r: &mut ChaCha8Rng| ((r.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+    let (a, b) = (u(rng), u(rng));
+    (-2.0 * a.ln()).sqrt() * (TAU * b).cos()
+}
+
 /// How strongly a clench's EMG reaches the 10-10 site `name` (1 at temporal and lateral
 /// frontal sites).
 pub(super) fn emg_weight(name: &str) -> f64 {
@@ -336,12 +344,9 @@ impl Simulator {
             .unwrap_or_default()
     }
 
-    /// Standard normal deviate (Box-Muller on the seeded stream; two uniforms per value keeps
-    /// the sequence simple to reproduce).
+    /// A standard normal deviate from the seeded stream.
     fn gauss(&mut self) -> f64 {
-        let u = |r: &mut ChaCha8Rng| ((r.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-        let (a, b) = (u(&mut self.rng), u(&mut self.rng));
-        (-2.0 * a.ln()).sqrt() * (TAU * b).cos()
+        gauss(&mut self.rng)
     }
 
     /// Luminance (0..1) of a stimulus flickering at `freq_hz`, as the display shows it at `t_s`:

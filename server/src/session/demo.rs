@@ -221,19 +221,7 @@ fn use_replay_sets(config: &mut Config) -> Result<(), DemoError> {
     }
     // The checks the live source makes (a rest class, the SSVEP sites in the MI montage), now,
     // rather than as a source the acquisition thread keeps reopening.
-    let settings = crate::acquisition::replay_participant::ReplaySettings {
-        seed: config.replay.seed,
-        emg_v: config.replay.emg_uv * 1e-6,
-        latency_s: 0.0,
-        chunk_s: 0.04,
-    };
-    crate::acquisition::replay_participant::ReplayParticipant::new(
-        mi,
-        set.clone(),
-        &settings,
-        Arc::default(),
-        0,
-    )?;
+    crate::acquisition::replay_participant::ReplayParticipant::check(&mi, &set)?;
     config.eeg.source = "replay".into();
     config.session.freqs_hz = set.freqs_hz.clone();
     config.session.flicker_mode = noir_protocol::stimulus::FlickerMode::Sine;
