@@ -41,7 +41,9 @@ start = local_clock()
 while sent < 1200:
     due = int((local_clock() - start) * 200.0) + 1
     while sent < min(due, 1200):
-        out.push_sample([sent, sent + 0.5, -sent])
+        # Stamped on the device's sample clock, as an amplifier's driver does: push-time
+        # stamps would move with this script's scheduling and read as gaps on a busy machine.
+        out.push_sample([sent, sent + 0.5, -sent], start + sent / 200.0)
         sent += 1
     time.sleep(0.005)
 time.sleep(3)
