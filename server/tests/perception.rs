@@ -11,8 +11,8 @@ use std::sync::{Mutex, MutexGuard, OnceLock};
 
 use noir_server::perception::config::{models_dir, workspace_root};
 use noir_server::perception::{
-    Detection, Detector, MaskKind, PerceptionConfig, PerceptionError, RgbImage, SsdDetector,
-    open_detector, runtime,
+    Detection, Detector, MaskKind, OnnxError, PerceptionConfig, PerceptionError, RgbImage,
+    SsdDetector, open_detector, runtime,
 };
 
 fn images_dir() -> PathBuf {
@@ -199,7 +199,7 @@ fn an_image_that_is_not_png_is_named() {
     std::fs::remove_file(&path).unwrap();
     let text = err.to_string();
     assert!(text.contains(&path.display().to_string()), "{text}");
-    assert!(matches!(err, PerceptionError::ImageDecode { .. }), "{text}");
+    assert!(matches!(err, OnnxError::ImageDecode { .. }), "{text}");
     let missing = Path::new("/nonexistent/scene.png");
     let text = RgbImage::read_png(missing).unwrap_err().to_string();
     assert!(text.contains("/nonexistent/scene.png"), "{text}");

@@ -27,8 +27,7 @@ use serde::Deserialize;
 
 use super::PerceptionError;
 
-/// Environment variable naming the folder of the model files (overrides `../shared/models`).
-pub const ENV_MODELS_DIR: &str = "NOIR_MODELS_DIR";
+pub use noir_onnx::ENV_MODELS_DIR;
 /// The SSD model's file name in the models folder.
 pub const SSD_MODEL_FILE: &str = "ssd_oidv4.onnx";
 /// The label map's file name beside a model.
@@ -168,35 +167,11 @@ impl PerceptionConfig {
     }
 }
 
-/// The repository this crate was built in (the workspace root).
-pub fn workspace_root() -> PathBuf {
-    let crate_dir = Path::new(env!("CARGO_MANIFEST_DIR"));
-    crate_dir.parent().unwrap_or(crate_dir).to_path_buf()
-}
-
-/// Where the models are: `$NOIR_MODELS_DIR`, else `../shared/models` from the working
-/// directory when it exists there (running from the repository root), else beside the workspace
-/// root this crate was built in.
-pub fn models_dir() -> PathBuf {
-    if let Some(dir) = std::env::var_os(ENV_MODELS_DIR).filter(|d| !d.is_empty()) {
-        return PathBuf::from(dir);
-    }
-    let relative = Path::new("..").join("shared").join("models");
-    if relative.is_dir() {
-        return std::path::absolute(&relative).unwrap_or(relative);
-    }
-    workspace_root().join(relative)
-}
+pub use noir_onnx::{models_dir, workspace_root};
 
 /// How to get a missing model file, for error messages.
 pub fn model_hint(path: &Path) -> String {
-    format!(
-        "the models live in ../shared/models beside the repository; set ${ENV_MODELS_DIR} or \
-         perception.model to another place (looked at {})",
-        std::path::absolute(path)
-            .unwrap_or_else(|_| path.to_path_buf())
-            .display()
-    )
+    noir_onnx::model_hint(path, "perception.model")
 }
 
 #[cfg(test)]

@@ -8,7 +8,8 @@
 //! its box ([`MaskKind::Box`]); a segmenter (a SAM or OWL-ViT ONNX file named in
 //! [`config::PerceptionConfig`]) plugs in behind the same trait with [`MaskKind::Segmentation`].
 //!
-//! ONNX Runtime is not linked at build time: [`runtime`] finds `libonnxruntime.so` (from
+//! ONNX Runtime is not linked at build time: [`runtime`] (crate `noir-onnx`, shared with the
+//! learning crate's encoders) finds `libonnxruntime.so` (from
 //! `$NOIR_ONNXRUNTIME`, then `build/onnxruntime.env` written by `scripts/setup`, then the config)
 //! and loads it once per process. Every failure — a missing library or model, an image that is not
 //! a PNG, a model whose inputs or outputs are not the expected shape — is a [`PerceptionError`]
@@ -16,11 +17,12 @@
 
 pub mod anchors;
 pub mod config;
-pub mod image;
 pub mod labels;
 pub mod nms;
-pub mod runtime;
 pub mod ssd;
+
+// Shared with the image encoders of `noir-learn`: one ONNX Runtime per process.
+pub use noir_onnx::{OnnxError, image, runtime};
 
 use std::fmt;
 use std::path::PathBuf;
@@ -29,7 +31,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 pub use config::{DetectorKind, PerceptionConfig};
-pub use image::RgbImage;
+pub use noir_onnx::RgbImage;
 pub use ssd::SsdDetector;
 
 /// An axis-aligned box in the pixel coordinates of the image given to [`Detector::detect`]:
@@ -163,32 +165,9 @@ pub fn open_detector(config: &PerceptionConfig) -> Result<Box<dyn Detector>, Per
 /// Why perception could not run. Every variant names the file or key concerned.
 #[derive(Debug, Error)]
 pub enum PerceptionError {
-    #[error("cannot read image {path}: {source}")]
-    ImageRead {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("image {path} is not a readable PNG: {detail}")]
-    ImageDecode { path: PathBuf, detail: String },
-    #[error(
-        "image buffer has {got} bytes, expected {expected} for {width_px}×{height_px} RGB (8 bits a channel, row-major)"
-    )]
-    ImageBuffer {
-        got: usize,
-        expected: usize,
-        width_px: u32,
-        height_px: u32,
-    },
-    #[error(
-        "ONNX Runtime library (libonnxruntime.so) not found: {looked}. Run scripts/setup: it installs the onnxruntime wheel into build/onnxruntime-venv and writes build/onnxruntime.env"
-    )]
-    RuntimeNotFound { looked: String },
-    #[error("cannot load ONNX Runtime from {path}: {detail}")]
-    RuntimeLoad { path: PathBuf, detail: String },
-    #[error(
-        "ONNX Runtime was already loaded (or tried) from {loaded} in this process; cannot also load {wanted}"
-    )]
-    RuntimeConflict { loaded: PathBuf, wanted: PathBuf },
+    /// The runtime library or an image (see [`OnnxError`]).
+    #[error(transparent)]
+    Onnx(#[from] OnnxError),
     #[error("model file {path} not found ({hint})")]
     ModelNotFound { path: PathBuf, hint: String },
     #[error("cannot load the ONNX model {path}: {source}")]

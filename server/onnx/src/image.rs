@@ -4,14 +4,14 @@
 use std::io::Read as _;
 use std::path::Path;
 
-use super::PerceptionError;
+use crate::OnnxError;
 
 /// PNG images above this many pixels are refused before decoding (a 64-megapixel camera frame is
 /// far beyond anything the detectors use, and the decoder would allocate for it first).
 pub const MAX_PIXELS: u64 = 64 * 1024 * 1024;
 
 /// An 8-bit RGB image, row-major, 3 bytes a pixel (the layout of
-/// [`crate::stimulus::scene::RawScene::rgb`]).
+/// `noir-server`'s `stimulus::scene::RawScene::rgb`).
 #[derive(Clone, PartialEq, Eq)]
 pub struct RgbImage {
     width_px: u32,
@@ -31,10 +31,10 @@ impl std::fmt::Debug for RgbImage {
 impl RgbImage {
     /// Wrap `rgb` (`width_px * height_px * 3` bytes, row-major); a buffer of another length is an
     /// error.
-    pub fn new(width_px: u32, height_px: u32, rgb: Vec<u8>) -> Result<Self, PerceptionError> {
+    pub fn new(width_px: u32, height_px: u32, rgb: Vec<u8>) -> Result<Self, OnnxError> {
         let expected = width_px as usize * height_px as usize * 3;
         if rgb.len() != expected {
-            return Err(PerceptionError::ImageBuffer {
+            return Err(OnnxError::ImageBuffer {
                 got: rgb.len(),
                 expected,
                 width_px,
@@ -63,11 +63,11 @@ impl RgbImage {
 
     /// Read a PNG file (any colour type and bit depth: palette and grey are expanded, 16-bit
     /// is reduced to 8, alpha is dropped).
-    pub fn read_png(path: &Path) -> Result<Self, PerceptionError> {
+    pub fn read_png(path: &Path) -> Result<Self, OnnxError> {
         let mut bytes = Vec::new();
         std::fs::File::open(path)
             .and_then(|mut f| f.read_to_end(&mut bytes))
-            .map_err(|source| PerceptionError::ImageRead {
+            .map_err(|source| OnnxError::ImageRead {
                 path: path.to_path_buf(),
                 source,
             })?;
@@ -75,8 +75,8 @@ impl RgbImage {
     }
 
     /// Decode PNG bytes; `path` only names the image in errors.
-    pub fn decode_png(bytes: &[u8], path: &Path) -> Result<Self, PerceptionError> {
-        let bad = |detail: String| PerceptionError::ImageDecode {
+    pub fn decode_png(bytes: &[u8], path: &Path) -> Result<Self, OnnxError> {
+        let bad = |detail: String| OnnxError::ImageDecode {
             path: path.to_path_buf(),
             detail,
         };
@@ -184,7 +184,7 @@ mod tests {
     fn wrong_buffer_is_refused() {
         assert!(matches!(
             RgbImage::new(2, 2, vec![0; 11]),
-            Err(PerceptionError::ImageBuffer { expected: 12, .. })
+            Err(OnnxError::ImageBuffer { expected: 12, .. })
         ));
     }
 
@@ -198,7 +198,7 @@ mod tests {
             "{text}"
         );
         let err = RgbImage::decode_png(b"\x89PNG\r\n\x1a\ngarbage", path).unwrap_err();
-        assert!(matches!(err, PerceptionError::ImageDecode { .. }), "{err}");
+        assert!(matches!(err, OnnxError::ImageDecode { .. }), "{err}");
     }
 
     #[test]

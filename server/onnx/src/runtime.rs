@@ -1,21 +1,21 @@
 //! Finding and loading ONNX Runtime.
 //!
 //! The `ort` crate is built with `load-dynamic`: nothing is downloaded or linked at build time,
-//! and the shared library is opened when the first detector is. `scripts/setup` installs PyPI's
-//! `onnxruntime` wheel into `build/onnxruntime-venv` and writes the path of the
-//! `libonnxruntime.so.*` inside it to `build/onnxruntime.env`.
+//! and the shared library is opened when the first model (a detector, an encoder) is.
+//! `scripts/setup` installs PyPI's `onnxruntime` wheel into `build/onnxruntime-venv` and writes
+//! the path of the `libonnxruntime.so.*` inside it to `build/onnxruntime.env`.
 //!
 //! `ort` loads one library per process and panics when that library cannot be loaded or is older
 //! than the API it speaks (1.22); [`init`] checks the file first and turns any such panic into a
-//! [`PerceptionError::RuntimeLoad`] naming the path, so a bad library never takes the server down.
+//! [`OnnxError::RuntimeLoad`] naming the path, so a bad library never takes the server down.
 
 use std::ffi::OsString;
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use super::PerceptionError;
-use super::config::workspace_root;
+use crate::OnnxError;
+use crate::workspace_root;
 
 /// Environment variable naming `libonnxruntime.so` (overrides `build/onnxruntime.env`).
 pub const ENV_ONNXRUNTIME: &str = "NOIR_ONNXRUNTIME";
@@ -29,8 +29,8 @@ static LOADED: Mutex<Option<(PathBuf, bool)>> = Mutex::new(None);
 
 /// Where the ONNX Runtime library is, in order: `$NOIR_ONNXRUNTIME`, then `NOIR_ONNXRUNTIME=` in
 /// `build/onnxruntime.env` under the working directory and under the workspace root, then
-/// `configured` (the `perception.onnxruntime` key).
-pub fn locate(configured: Option<&Path>) -> Result<PathBuf, PerceptionError> {
+/// `configured` (the `onnxruntime` key of `[perception]` or of an encoder config).
+pub fn locate(configured: Option<&Path>) -> Result<PathBuf, OnnxError> {
     let bases = [PathBuf::from("."), workspace_root()];
     locate_in(std::env::var_os(ENV_ONNXRUNTIME), &bases, configured)
 }
@@ -40,7 +40,7 @@ pub fn locate_in(
     env_value: Option<OsString>,
     bases: &[PathBuf],
     configured: Option<&Path>,
-) -> Result<PathBuf, PerceptionError> {
+) -> Result<PathBuf, OnnxError> {
     let mut looked = Vec::new();
     match env_value {
         Some(p) if !p.is_empty() => {
@@ -67,12 +67,12 @@ pub fn locate_in(
     match configured {
         Some(p) if p.is_file() => return Ok(p.to_path_buf()),
         Some(p) => looked.push(format!(
-            "perception.onnxruntime = {} (no such file)",
+            "the configured onnxruntime = {} (no such file)",
             p.display()
         )),
-        None => looked.push("perception.onnxruntime (unset)".into()),
+        None => looked.push("the configured onnxruntime (unset)".into()),
     }
-    Err(PerceptionError::RuntimeNotFound {
+    Err(OnnxError::RuntimeNotFound {
         looked: looked.join("; "),
     })
 }
@@ -86,22 +86,22 @@ fn env_value_in(text: &str, key: &str) -> Option<String> {
 }
 
 /// Load ONNX Runtime from `path` for this process (a second call with the same path does
-/// nothing; another path is a [`PerceptionError::RuntimeConflict`]).
-pub fn init(path: &Path) -> Result<(), PerceptionError> {
+/// nothing; another path is a [`OnnxError::RuntimeConflict`]).
+pub fn init(path: &Path) -> Result<(), OnnxError> {
     let mut state = LOADED
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
     match state.as_ref() {
         Some((tried, true)) if same_file(tried, path) => return Ok(()),
         Some((tried, _)) if !same_file(tried, path) => {
-            return Err(PerceptionError::RuntimeConflict {
+            return Err(OnnxError::RuntimeConflict {
                 loaded: tried.clone(),
                 wanted: path.to_path_buf(),
             });
         }
         _ => {}
     }
-    let load_error = |detail: String| PerceptionError::RuntimeLoad {
+    let load_error = |detail: String| OnnxError::RuntimeLoad {
         path: path.to_path_buf(),
         detail,
     };
