@@ -36,6 +36,17 @@ use crate::config::{Config, Imagine, LookAt};
 use crate::hub::{Hub, LogLine, Observer};
 use crate::recording::xdf::{XdfError, XdfWriter, utc_basic};
 
+/// The simulated participant's signal model as `[sim]` and `[eeg]` set it (the live source's,
+/// and what `session::offline` calibrates on).
+pub fn sim_config(config: &Config) -> SimConfig {
+    SimConfig {
+        seed: config.sim.seed,
+        ssvep_uv: config.sim.ssvep_uv,
+        line_hz: config.eeg.line_hz,
+        ..SimConfig::default()
+    }
+}
+
 /// Why the live session could not start (the server then does not start either).
 #[derive(Debug, Error)]
 pub enum SessionError {
@@ -151,12 +162,7 @@ impl Live {
         let is_sim = spec == "sim" || spec == "replay";
         let intent = Arc::new(Mutex::new(intent));
         let stop = Arc::new(AtomicBool::new(false));
-        let sim = SimConfig {
-            seed: config.sim.seed,
-            ssvep_uv: config.sim.ssvep_uv,
-            line_hz: config.eeg.line_hz,
-            ..SimConfig::default()
-        };
+        let sim = sim_config(config);
         let clock: Arc<dyn Clock> = Arc::new(hub.clock());
         let acquire = eeg::Acquire {
             spec,

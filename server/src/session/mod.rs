@@ -10,6 +10,7 @@ pub mod driver;
 pub mod journal;
 pub mod manager;
 pub mod models;
+pub mod offline;
 pub mod participant;
 pub mod report;
 
