@@ -556,7 +556,8 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
     let models = dir.join("models");
     let recordings = dir.join("recordings");
     // Short windows and calibration (as the demo e2e), and a confirmation long enough to click
-    // in.
+    // in. The participant's models are fitted beforehand, offline on the simulator's clock, and
+    // stored where the session looks for them: it skips the calibration.
     let server = TestServer::start_with(|c| {
         c.session.tasks_dir = workspace_root().join("config/tasks");
         c.session.models_dir = models.clone();
@@ -572,6 +573,8 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
         s.mi2_calibration_trials_per_class = 4;
         s.calibration_cue_s = 2.5;
         s.calibration_record_s = 2.0;
+        let fitted = noir_server::session::offline::calibrate(c).unwrap();
+        fitted.save(&models, &c.session.participant).unwrap();
     })
     .await
     .unwrap();
@@ -607,15 +610,17 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
     .await
     .unwrap();
     click(&b, "#start-session").await;
-    // Calibration (EMG, then MI) first, then the flicker of the "what" decision.
+    // No calibration (the stored models): the flicker of the "what" decision.
     b.wait_for(
         "override buttons of the what decision, by object",
         "return [...document.querySelectorAll('.overrides[data-stage=\"what\"] button.override')] \
          .map(b => b.textContent).join(',') === 'teapot,cup'",
-        Duration::from_secs(180),
+        Duration::from_secs(60),
     )
     .await
     .unwrap();
+    let calibrations = count_log_lines("calibration");
+    assert_eq!(int(&b, &calibrations).await, 0, "the session calibrated");
     // The mirror names the flickering objects by their scene ids.
     b.wait_for(
         "the mirror of the flicker, its targets by object",
@@ -633,25 +638,8 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
     assert_eq!(index, "1", "the server lists the cup second");
     click(&b, "button.override[data-index=\"1\"]").await;
 
-    // The override ends the flicker; the experimenter's cup is proposed, not the attended
-    // teapot; the participant, who wanted the teapot, would clench: the experimenter accepts.
-    b.wait_for(
-        "the experimenter's object proposed",
-        "const p = document.getElementById('session-proposal'); \
-         return p && p.textContent === 'object cup' && !!document.getElementById('accept')",
-        Duration::from_secs(20),
-    )
-    .await
-    .unwrap();
-    assert_eq!(
-        b.eval("return [...document.querySelectorAll('.decide .option')].map(o => o.textContent + ':' + o.dataset.proposed).join(',')")
-            .await
-            .unwrap(),
-        "teapot:false,cup:true"
-    );
-    click(&b, "#accept").await;
-    let ended = count_log_lines("ends early");
-    assert_eq!(int(&b, &ended).await, 1, "the flicker was not ended early");
+    // The override ends the flicker, and the experimenter's cup (not the attended teapot) is
+    // their accept: no confirmation window, the session goes straight on with the cup.
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let detail = text_or_empty(&b, "#session-detail").await;
@@ -666,6 +654,20 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+    let ended = count_log_lines("ends early");
+    assert_eq!(int(&b, &ended).await, 1, "the flicker was not ended early");
+    let confirms = count_log_lines("session confirm:");
+    assert_eq!(
+        int(&b, &confirms).await,
+        0,
+        "a confirmation window ran after the override"
+    );
+    let accepted = count_log_lines("accepted by them (no confirmation window)");
+    assert_eq!(
+        int(&b, &accepted).await,
+        1,
+        "the override's accept is not in the log"
+    );
     // The how decision's options are the cup's skills, by their shown names.
     let skills = b
         .eval("return [...document.querySelectorAll('.overrides[data-stage=\"how\"] button.override')].map(b => b.textContent)")

@@ -787,11 +787,23 @@ impl Runner {
                 Command::CheckGoal => self.check_goal()?,
             };
             // The experimenter's decision replaces the decoder's (the session records it as
-            // theirs).
+            // theirs). Outside the confirm stage it is their explicit accept: the loop goes on
+            // without a confirmation window.
             self.poll_inputs();
+            let confirming = self.session.stage() == Stage::Confirm;
             let event = match (deciding, self.override_pending.take()) {
                 (true, Some(index)) => {
-                    self.info(format!("session: the experimenter decided option {index}"));
+                    self.info(if confirming {
+                        format!(
+                            "session: the experimenter decided option {index} ({})",
+                            if index == 0 { "accepted" } else { "rejected" }
+                        )
+                    } else {
+                        format!(
+                            "session: the experimenter decided option {index}, accepted by \
+                             them (no confirmation window)"
+                        )
+                    });
                     Event::Override { index }
                 }
                 _ => event,

@@ -116,7 +116,9 @@ pub enum Event {
         objects: Vec<ObjectChoice>,
     },
     /// The experimenter decided the current decision instead of the decoder (an index as the
-    /// decoder would rank it).
+    /// decoder would rank it): that is their explicit accept, so it is not put to the
+    /// participant's confirmation. While a proposal waits for it, 0 accepts and anything else
+    /// rejects on the participant's behalf.
     Override {
         index: usize,
     },
@@ -184,11 +186,15 @@ pub enum RecordKind {
         proposal: Proposal,
         by_experimenter: bool,
     },
+    /// Accepted: by a confirmation window that passed without a clench, or by the experimenter
+    /// (their override, or their accept of a waiting proposal).
     Confirmed {
         proposal: Proposal,
+        by_experimenter: bool,
     },
     Rejected {
         proposal: Proposal,
+        by_experimenter: bool,
     },
     SkillStarted {
         skill: String,
@@ -345,20 +351,20 @@ impl Session {
                 self.propose(t_us, Decision::Param, vec![0], 0, false)
             }
             (Stage::What, Event::Override { index }) => {
-                self.propose(t_us, Decision::Object, vec![index], 0, true)
+                self.decide_by_experimenter(t_us, Decision::Object, index, catalog)
             }
             (Stage::How, Event::Override { index }) => {
-                self.propose(t_us, Decision::Skill, vec![index], 0, true)
+                self.decide_by_experimenter(t_us, Decision::Skill, index, catalog)
             }
             (Stage::Where, Event::Override { index }) => {
-                self.propose(t_us, Decision::Param, vec![index], 0, true)
+                self.decide_by_experimenter(t_us, Decision::Param, index, catalog)
             }
             (Stage::Confirm, Event::Confirmation { clenched }) => {
-                self.on_confirmation(t_us, clenched, catalog)
+                self.on_confirmation(t_us, clenched, false, catalog)
             }
             (Stage::Confirm, Event::Override { index }) => {
                 // The experimenter accepts (0) or rejects (anything else) on the participant's behalf.
-                self.on_confirmation(t_us, index != 0, catalog)
+                self.on_confirmation(t_us, index != 0, true, catalog)
             }
             (Stage::Execute, Event::ClenchDuringExecution) => {
                 self.record(t_us, RecordKind::Interrupted);
@@ -419,15 +425,7 @@ impl Session {
         at: usize,
         by_experimenter: bool,
     ) -> Vec<Command> {
-        let n_choices = match decision {
-            Decision::Object => self.objects.len(),
-            Decision::Skill => self.skills.len(),
-            Decision::Param => match self.current_param().map(|p| &p.kind) {
-                Some(ParamKind::Choice { labels }) => labels.len(),
-                Some(ParamKind::Position { .. }) => 1,
-                None => 0,
-            },
-        };
+        let n_choices = self.n_choices(&decision);
         // Keep only valid, distinct indices, in rank order.
         let mut valid: Vec<usize> = Vec::with_capacity(ranked.len());
         for i in ranked {
@@ -448,6 +446,45 @@ impl Session {
         self.decision = Some((decision, valid, at));
         self.enter(t_us, Stage::Confirm);
         vec![Command::Confirm { proposal }]
+    }
+
+    /// The experimenter's choice `index` for `decision`, accepted as it is: recorded as decided
+    /// and confirmed by them, and the loop goes on (an index that names nothing decides again).
+    fn decide_by_experimenter(
+        &mut self,
+        t_us: i64,
+        decision: Decision,
+        index: usize,
+        catalog: &dyn SkillCatalog,
+    ) -> Vec<Command> {
+        let proposal = (index < self.n_choices(&decision))
+            .then(|| self.proposal(&decision, index))
+            .flatten();
+        let Some(proposal) = proposal else {
+            return self.redecide(t_us, &decision);
+        };
+        self.record(
+            t_us,
+            RecordKind::Decided {
+                proposal,
+                by_experimenter: true,
+            },
+        );
+        self.decision = Some((decision, vec![index], 0));
+        self.on_confirmation(t_us, false, true, catalog)
+    }
+
+    /// How many options `decision` has now (a position: the one the cursor chose).
+    fn n_choices(&self, decision: &Decision) -> usize {
+        match decision {
+            Decision::Object => self.objects.len(),
+            Decision::Skill => self.skills.len(),
+            Decision::Param => match self.current_param().map(|p| &p.kind) {
+                Some(ParamKind::Choice { labels }) => labels.len(),
+                Some(ParamKind::Position { .. }) => 1,
+                None => 0,
+            },
+        }
     }
 
     fn proposal(&self, decision: &Decision, i: usize) -> Option<Proposal> {
@@ -472,10 +509,13 @@ impl Session {
         }
     }
 
+    /// The proposal waiting in `self.decision` rejected (`clenched`) or accepted, by the
+    /// participant's window or `by_experimenter`.
     fn on_confirmation(
         &mut self,
         t_us: i64,
         clenched: bool,
+        by_experimenter: bool,
         catalog: &dyn SkillCatalog,
     ) -> Vec<Command> {
         let Some((decision, ranked, at)) = self.decision.take() else {
@@ -488,14 +528,26 @@ impl Session {
             return self.redecide(t_us, &decision);
         };
         if clenched {
-            self.record(t_us, RecordKind::Rejected { proposal });
+            self.record(
+                t_us,
+                RecordKind::Rejected {
+                    proposal,
+                    by_experimenter,
+                },
+            );
             // The next-ranked candidate, up to max_alternatives; then decode again.
             if at + 1 < self.config.max_alternatives.min(ranked.len()) {
                 return self.propose(t_us, decision, ranked, at + 1, false);
             }
             return self.redecide(t_us, &decision);
         }
-        self.record(t_us, RecordKind::Confirmed { proposal });
+        self.record(
+            t_us,
+            RecordKind::Confirmed {
+                proposal,
+                by_experimenter,
+            },
+        );
         match decision {
             Decision::Object => {
                 self.object = Some(index);

@@ -279,27 +279,49 @@ fn a_clench_during_execution_interrupts_and_the_loop_goes_on() {
 fn the_experimenter_can_override_pause_and_stop() {
     let mut s = session();
     run(&mut s, 0, Event::Start { objects: objects() });
-    // Override instead of the decoder.
+    s.take_records();
+    // Override instead of the decoder: the experimenter's choice is their accept, so no
+    // confirmation window opens; the loop goes on with the sponge.
+    let wipe = Command::DecodeSkill {
+        object_id: "sponge".into(),
+        skills: vec!["wipe".into()],
+    };
     let c = run(&mut s, 1, Event::Override { index: 1 });
-    assert!(
-        matches!(&c[0], Command::Confirm { proposal: Proposal::Object { object_id } } if object_id == "sponge")
+    assert_eq!(c, std::slice::from_ref(&wipe));
+    assert_eq!(s.stage(), Stage::How);
+    let records = s.take_records();
+    let sponge = Proposal::Object {
+        object_id: "sponge".into(),
+    };
+    let kinds: Vec<&RecordKind> = records.iter().map(|r| &r.what).collect();
+    assert_eq!(
+        kinds,
+        [
+            &RecordKind::Decided {
+                proposal: sponge.clone(),
+                by_experimenter: true
+            },
+            &RecordKind::Confirmed {
+                proposal: sponge,
+                by_experimenter: true
+            },
+            &RecordKind::StageEntered,
+        ],
+        "decided and accepted by the experimenter, never in the confirm stage"
     );
-    assert!(s.take_records().iter().any(|r| matches!(
-        r.what,
-        RecordKind::Decided {
-            by_experimenter: true,
-            ..
-        }
-    )));
+    assert!(records.iter().all(|r| r.stage != Stage::Confirm));
+    // An override naming no option decides again.
+    assert_eq!(
+        run(&mut s, 1, Event::Override { index: 5 }),
+        std::slice::from_ref(&wipe)
+    );
     // Pause: decoder results are ignored until resumed, then the stage decodes again.
     run(&mut s, 2, Event::Pause);
     assert_eq!(s.stage(), Stage::Paused);
     assert!(run(&mut s, 3, Event::Confirmation { clenched: false }).is_empty());
     let c = run(&mut s, 4, Event::Resume);
-    assert_eq!(c, [Command::DecodeObject { objects: objects() }]);
+    assert_eq!(c, [wipe]);
     // Stop during execution stops the robot.
-    run(&mut s, 5, Event::ObjectsRanked { ranked: vec![1] });
-    accept(&mut s, 6);
     run(&mut s, 7, Event::SkillsRanked { ranked: vec![0] });
     accept(&mut s, 8);
     run(
