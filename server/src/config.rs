@@ -94,8 +94,9 @@ pub struct SessionConfig {
 }
 
 /// SSVEP dynamic stopping of the "what" flicker: decoded every `step_s` once `min_window_s`
-/// of it are in, and ended when the best object's CCA correlation beats the runner-up's by
-/// `margin` (a fraction of the best) and is above `min_rho`; else it runs `ssvep_window_s`.
+/// of it are in, and ended when the best object's correlation (by `ssvep_method`'s decoder) beats
+/// the runner-up's by `margin` (a fraction of the best) and is above `min_rho`; else it runs
+/// `ssvep_window_s`.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct DynamicStoppingConfig {

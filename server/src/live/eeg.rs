@@ -239,6 +239,18 @@ impl EegStream {
         });
     }
 
+    /// A stream of `info` that holds `frames` (frame-major) stamped `t_us`: for tests of the
+    /// decoders that read the ring.
+    #[cfg(test)]
+    pub(crate) fn holding(info: &StreamInfo, frames: &[f32], t_us: &[i64]) -> Self {
+        let stream = Self::new("test");
+        stream.opened(info, "volts", 0);
+        if let Some(ring) = stream.lock().ring.as_mut() {
+            let _ = ring.push(frames, t_us);
+        }
+        stream
+    }
+
     /// A source opened: a ring for its shape (the old one kept when the shape is the same, so
     /// a reconnect is a gap in one ring rather than a new ring).
     fn opened(&self, info: &StreamInfo, unit: &'static str, t_server_us: i64) {

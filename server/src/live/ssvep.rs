@@ -10,10 +10,10 @@
 use std::sync::{Arc, Weak};
 use std::time::{Duration, Instant};
 
-use noir_decode::FittedTrca;
 use noir_decode::channels;
 use noir_decode::ssvep::{CcaConfig, CcaPlan};
-use noir_decode::stopping::{Decision, FittedStopping, Stopper, StoppingSchedule};
+use noir_decode::stopping::{Decision, FittedStopping, Stopper, StoppingError, StoppingSchedule};
+use noir_decode::{FittedTrca, TrcaWindow, TrcaWindowConfig};
 use noir_protocol::LogLevel;
 use serde::Serialize;
 
@@ -188,19 +188,16 @@ impl Trca<'_> {
         if self.ensemble { "etrca" } else { "trca" }
     }
 
-    /// Score of each of `freqs_hz`'s targets: the TRCA correlation of its frequency's class,
-    /// over the first part of `eeg` as long as the calibration's windows (or all of it when
-    /// shorter).
-    pub fn scores(&self, eeg: &FlickerEeg, freqs_hz: &[f64]) -> Result<Vec<f64>, SsvepError> {
+    /// The model's class of each of `freqs_hz`'s targets, for EEG at `sfreq_hz`.
+    fn classes_of(&self, freqs_hz: &[f64], sfreq_hz: f64) -> Result<Vec<usize>, SsvepError> {
         let err = |reason: String| SsvepError::Trca { reason };
         let fitted_hz = self.model.config.sfreq_hz;
-        if (fitted_hz - eeg.sfreq_hz).abs() > 1e-6 {
+        if (fitted_hz - sfreq_hz).abs() > 1e-6 {
             return Err(err(format!(
-                "the model was fitted at {fitted_hz} Hz, the EEG has {} Hz",
-                eeg.sfreq_hz
+                "the model was fitted at {fitted_hz} Hz, the EEG has {sfreq_hz} Hz"
             )));
         }
-        let classes = freqs_hz
+        freqs_hz
             .iter()
             .map(|f| {
                 self.presented_hz
@@ -213,7 +210,15 @@ impl Trca<'_> {
                         ))
                     })
             })
-            .collect::<Result<Vec<usize>, _>>()?;
+            .collect()
+    }
+
+    /// Score of each of `freqs_hz`'s targets: the TRCA correlation of its frequency's class,
+    /// over the first part of `eeg` as long as the calibration's windows (or all of it when
+    /// shorter).
+    pub fn scores(&self, eeg: &FlickerEeg, freqs_hz: &[f64]) -> Result<Vec<f64>, SsvepError> {
+        let err = |reason: String| SsvepError::Trca { reason };
+        let classes = self.classes_of(freqs_hz, eeg.sfreq_hz)?;
         let n = eeg.n_samples.min(self.model.n_samples);
         let window: Vec<f64> = eeg
             .data
@@ -308,18 +313,77 @@ fn cca_config(freqs_hz: &[f64], sfreq_hz: f64, line_hz: f64) -> CcaConfig {
     }
 }
 
-/// Dynamic stopping of a running flicker (`noir_decode::stopping` over CCA): windows from
+/// Dynamic stopping of a running flicker (`noir_decode::stopping` over the decoder the whole
+/// flicker is decided by: CCA, or the participant's calibrated TRCA): windows from
 /// [`LATENCY_S`] after onset, `min_window_s`, then `step_s` longer each, up to the flicker's
-/// length; a step decides when the best target's margin over the runner-up reaches
-/// `margin` and its correlation is above `min_rho` (a rule set by hand: the session has no
-/// SSVEP calibration trials to fit one on).
+/// length; a step decides when the best target's margin over the runner-up reaches `margin`
+/// and its score (correlation) is above `min_rho` (a rule set by hand: the session has no rest
+/// trials to fit one on).
 #[derive(Debug)]
 pub struct EarlyStop {
-    stopper: Stopper<CcaPlan>,
+    steps: Steps,
+    /// `cca`, `trca` or `etrca`.
+    decoder: &'static str,
     model: FittedStopping,
     /// Rows of the stream's channels the decoder reads.
     picked: Vec<usize>,
     sfreq_hz: f64,
+}
+
+/// The stopping steps of one decoder.
+#[derive(Debug)]
+enum Steps {
+    Cca(Stopper<CcaPlan>),
+    Trca(Stopper<TrcaWindow>),
+}
+
+impl Steps {
+    fn n_steps(&self) -> usize {
+        match self {
+            Steps::Cca(s) => s.n_steps(),
+            Steps::Trca(s) => s.n_steps(),
+        }
+    }
+
+    fn samples_needed(&self, step: usize) -> Option<usize> {
+        match self {
+            Steps::Cca(s) => s.samples_needed(step),
+            Steps::Trca(s) => s.samples_needed(step),
+        }
+    }
+
+    fn fixed_rule(
+        &self,
+        n_channels: usize,
+        margin: f64,
+        min_score: f64,
+    ) -> Result<FittedStopping, StoppingError> {
+        match self {
+            Steps::Cca(s) => s.fixed_rule(n_channels, margin, min_score),
+            Steps::Trca(s) => s.fixed_rule(n_channels, margin, min_score),
+        }
+    }
+
+    fn decide_step(
+        &self,
+        model: &FittedStopping,
+        step: usize,
+        trial: &[f64],
+        n_channels: usize,
+    ) -> Result<Decision, StoppingError> {
+        match self {
+            Steps::Cca(s) => s.decide_step(model, step, trial, n_channels),
+            Steps::Trca(s) => s.decide_step(model, step, trial, n_channels),
+        }
+    }
+
+    /// The decoder's error, as [`decode_with`] names it.
+    fn error(&self, reason: String) -> SsvepError {
+        match self {
+            Steps::Cca(_) => SsvepError::Cca { reason },
+            Steps::Trca(_) => SsvepError::Trca { reason },
+        }
+    }
 }
 
 /// How the stopping rule is set.
@@ -334,16 +398,28 @@ pub struct EarlyStopConfig {
 }
 
 impl EarlyStop {
-    /// Plan the steps for a flicker at `freqs_hz` (presented) on the stream's SSVEP channels.
+    /// Plan the steps for a flicker at `freqs_hz` (presented): by `trca` on its channels when
+    /// given (as [`decode_with`] decides the whole flicker), else by CCA on the stream's SSVEP
+    /// channels.
     pub fn new(
         eeg: &EegStream,
         freqs_hz: &[f64],
         ssvep_channels: &[String],
         line_hz: f64,
         config: &EarlyStopConfig,
+        trca: Option<Trca<'_>>,
     ) -> Result<Self, SsvepError> {
         let info = eeg.info().ok_or(SsvepError::NoStream)?;
-        let picked = pick_ssvep(&info.ch_names, ssvep_channels)?;
+        let picked = match trca {
+            Some(t) => {
+                let wanted: Vec<&str> = t.channels.iter().map(String::as_str).collect();
+                channels::pick(&info.ch_names, &wanted).map_err(|e| SsvepError::Channels {
+                    wanted: t.channels.to_vec(),
+                    reason: e.to_string(),
+                })?
+            }
+            None => pick_ssvep(&info.ch_names, ssvep_channels)?,
+        };
         let max_window_s = config.flicker_s - LATENCY_S;
         if max_window_s < MIN_WINDOW_S {
             return Err(SsvepError::TooShort {
@@ -356,31 +432,52 @@ impl EarlyStop {
             step_s: config.step_s,
             max_window_s,
         };
-        let cca = |e: noir_decode::stopping::StoppingError| SsvepError::Cca {
-            reason: e.to_string(),
+        let steps = match trca {
+            Some(t) => {
+                let window = TrcaWindowConfig {
+                    model: t.model.clone(),
+                    classes: t.classes_of(freqs_hz, info.sfreq_hz)?,
+                    ensemble: t.ensemble,
+                };
+                Stopper::<TrcaWindow>::new(&window, schedule)
+                    .map(Steps::Trca)
+                    .map_err(|e| SsvepError::Trca {
+                        reason: e.to_string(),
+                    })?
+            }
+            None => {
+                Stopper::<CcaPlan>::new(&cca_config(freqs_hz, info.sfreq_hz, line_hz), schedule)
+                    .map(Steps::Cca)
+                    .map_err(|e| SsvepError::Cca {
+                        reason: e.to_string(),
+                    })?
+            }
         };
-        let stopper =
-            Stopper::<CcaPlan>::new(&cca_config(freqs_hz, info.sfreq_hz, line_hz), schedule)
-                .map_err(cca)?;
-        let model = stopper
+        let model = steps
             .fixed_rule(picked.len(), config.margin, config.min_rho)
-            .map_err(cca)?;
+            .map_err(|e| steps.error(e.to_string()))?;
         Ok(Self {
-            stopper,
+            steps,
+            decoder: trca.map_or("cca", |t| t.name()),
             model,
             picked,
             sfreq_hz: info.sfreq_hz,
         })
     }
 
+    /// The decoder the steps are scored by: `cca`, `trca` or `etrca`.
+    pub fn decoder(&self) -> &'static str {
+        self.decoder
+    }
+
     pub fn n_steps(&self) -> usize {
-        self.stopper.n_steps()
+        self.steps.n_steps()
     }
 
     /// Server time the EEG must reach before `step` can be decided, for a flicker from
     /// `onset_us`.
     pub fn step_end_us(&self, onset_us: i64, step: usize) -> Option<i64> {
-        let n = self.stopper.samples_needed(step)?;
+        let n = self.steps.samples_needed(step)?;
         Some(onset_us + (n as f64 / self.sfreq_hz * 1e6).ceil() as i64)
     }
 
@@ -391,12 +488,10 @@ impl EarlyStop {
         onset_us: i64,
         step: usize,
     ) -> Result<Decision, SsvepError> {
-        let n = self
-            .stopper
-            .samples_needed(step)
-            .ok_or_else(|| SsvepError::Cca {
-                reason: format!("no step {step} of {}", self.n_steps()),
-            })?;
+        let n = self.steps.samples_needed(step).ok_or_else(|| {
+            self.steps
+                .error(format!("no step {step} of {}", self.n_steps()))
+        })?;
         let window = eeg
             .window(onset_us, n as f64 / self.sfreq_hz)
             .map_err(|e| SsvepError::Window {
@@ -408,11 +503,9 @@ impl EarlyStop {
             .iter()
             .flat_map(|&c| window.data[c * got..(c + 1) * got].iter().copied())
             .collect();
-        self.stopper
+        self.steps
             .decide_step(&self.model, step, &data, self.picked.len())
-            .map_err(|e| SsvepError::Cca {
-                reason: e.to_string(),
-            })
+            .map_err(|e| self.steps.error(e.to_string()))
     }
 }
 
@@ -488,6 +581,144 @@ fn summary(d: &SsvepDecision) -> String {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    /// The simulated participant's EEG (seed `seed`) looking at a flicker at each `(start_s,
+    /// Hz)` of `looks` for `look_s`, over `duration_s`: (stream info, frames, stamps from 0).
+    fn simulated(
+        seed: u64,
+        looks: &[(f64, f64)],
+        look_s: f64,
+        duration_s: f64,
+    ) -> (crate::acquisition::replay::StreamInfo, Vec<f32>, Vec<i64>) {
+        use crate::acquisition::replay::Source;
+        use crate::acquisition::sim::{Intent, ScriptStep, SimConfig, Simulator};
+        let mut script = Vec::new();
+        for &(start_s, hz) in looks {
+            script.push(ScriptStep {
+                start_s,
+                intent: Intent {
+                    look_at_hz: Some(hz),
+                    ..Intent::default()
+                },
+            });
+            script.push(ScriptStep {
+                start_s: start_s + look_s,
+                intent: Intent::default(),
+            });
+        }
+        let config = SimConfig {
+            seed,
+            ..SimConfig::default()
+        };
+        let mut sim = Simulator::new(config, script, Some(duration_s), 0);
+        let info = sim.info().clone();
+        let (mut frames, mut t_us) = (Vec::new(), Vec::new());
+        while let Some(chunk) = sim.next_chunk().unwrap() {
+            frames.extend(chunk.frames);
+            t_us.extend(chunk.t_us);
+        }
+        (info, frames, t_us)
+    }
+
+    #[test]
+    fn dynamic_stopping_decides_by_the_calibrated_trca_when_it_is_configured() {
+        let cfg = crate::Config::embedded().unwrap();
+        let (line_hz, ssvep_channels) = (cfg.eeg.line_hz, &cfg.eeg.ssvep_channels);
+        // Calibration: 3 s of each frequency every 4 s (phase-locked onsets), 5 per class.
+        let freqs = [6.0, 7.5, 10.0, 12.0];
+        let classes: Vec<usize> = (0..20).map(|i| (i % 4 + i / 4) % 4).collect();
+        let looks: Vec<(f64, f64)> = classes
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| (i as f64 * 4.0, freqs[c]))
+            .collect();
+        let (info, frames, t_us) = simulated(7, &looks, 3.0, 80.0);
+        let n_ch = info.n_channels;
+        let per_trial = (4.0 * info.sfreq_hz) as usize;
+        let trials: Vec<(usize, FlickerEeg)> = classes
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| {
+                // One trial at a time: the ring holds only the last seconds.
+                let first = i * per_trial;
+                let eeg = EegStream::holding(
+                    &info,
+                    &frames[first * n_ch..(first + per_trial) * n_ch],
+                    &t_us[first..first + per_trial],
+                );
+                let onset_us = i as i64 * 4_000_000;
+                let flicker = FlickerWindow {
+                    run_id: 0,
+                    onset_us,
+                    end_us: onset_us + 3_000_000,
+                    freqs_hz: freqs.to_vec(),
+                };
+                (
+                    c,
+                    flicker_eeg(&eeg, &flicker, Channels::AnyOf(ssvep_channels)).unwrap(),
+                )
+            })
+            .collect();
+        let model =
+            crate::session::models::fit_ssvep(&trials, &freqs, &freqs, Some(line_hz)).unwrap();
+        let trca = model.decoder(crate::config::SsvepMethod::Trca);
+
+        // A flicker of 10 Hz and 6 Hz targets; the participant looks at the 10 Hz one.
+        let (info, frames, t_us) = simulated(11, &[(0.0, 10.0)], 3.0, 4.0);
+        let live = EegStream::holding(&info, &frames, &t_us);
+        let shown = [10.0, 6.0];
+        // Margin 0 and no floor: the first step (1 s) decides, with the decoder's scores.
+        let config = EarlyStopConfig {
+            min_window_s: 1.0,
+            step_s: 0.5,
+            flicker_s: 3.0,
+            margin: 0.0,
+            min_rho: 0.0,
+        };
+        let first_window = FlickerWindow {
+            run_id: 1,
+            onset_us: 0,
+            end_us: (LATENCY_S * 1e6) as i64 + 1_000_000,
+            freqs_hz: shown.to_vec(),
+        };
+        let best = |rho: &[f64]| rho.iter().copied().fold(f64::MIN, f64::max);
+        let target = |stop: &EarlyStop| match stop.decide_step(&live, 0, 0).unwrap() {
+            Decision::Target {
+                class,
+                score,
+                window_s,
+                ..
+            } => (class, score, window_s),
+            other => panic!("{other:?}"),
+        };
+        let by_trca =
+            EarlyStop::new(&live, &shown, ssvep_channels, line_hz, &config, trca).unwrap();
+        assert_eq!(by_trca.decoder(), "trca");
+        let (class, score, window_s) = target(&by_trca);
+        assert!((window_s - 1.0).abs() < 1e-9, "{window_s}");
+        let whole = decode_with(&live, &first_window, ssvep_channels, line_hz, trca).unwrap();
+        assert_eq!(whole.decoder, "trca");
+        assert_eq!(class, whole.ranked[0]);
+        assert!(
+            (score - best(&whole.rho)).abs() < 1e-9,
+            "early TRCA {score}, TRCA over the same window {:?}",
+            whole.rho
+        );
+        // Without the model (or with ssvep_method = "cca") it is CCA's correlation.
+        let by_cca = EarlyStop::new(&live, &shown, ssvep_channels, line_hz, &config, None).unwrap();
+        assert_eq!(by_cca.decoder(), "cca");
+        let (_, cca_score, _) = target(&by_cca);
+        let cca = decode_with(&live, &first_window, ssvep_channels, line_hz, None).unwrap();
+        assert!(
+            (cca_score - best(&cca.rho)).abs() < 1e-9,
+            "{cca_score} {:?}",
+            cca.rho
+        );
+        assert!(
+            (cca_score - score).abs() > 1e-3,
+            "CCA {cca_score} and TRCA {score} should differ"
+        );
+    }
 
     #[test]
     fn only_completed_flickers_are_decoded() {

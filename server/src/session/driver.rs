@@ -1003,12 +1003,15 @@ impl Runner {
                     margin: dynamic.margin,
                     min_rho: dynamic.min_rho,
                 };
+                // The configured decoder, as the whole flicker is decided by.
+                let trca = self.models.ssvep.as_ref();
                 match ssvep::EarlyStop::new(
                     self.live.eeg(),
                     &freqs_hz,
                     &self.eeg_cfg.ssvep_channels,
                     self.eeg_cfg.line_hz,
                     &config,
+                    trca.and_then(|m| m.decoder(self.cfg.ssvep_method)),
                 ) {
                     Ok(e) => early = Some(e),
                     Err(e) => self.hub.log(
@@ -1041,8 +1044,9 @@ impl Runner {
                             self.end_flicker(
                                 run_id,
                                 &format!(
-                                    "dynamic stopping: target {class} after a {window_s:.2} s \
-                                     window (rho {score:.2}, margin {margin:.2})"
+                                    "dynamic stopping ({}): target {class} after a \
+                                     {window_s:.2} s window (rho {score:.2}, margin {margin:.2})",
+                                    e.decoder().to_uppercase()
                                 ),
                             );
                             return;

@@ -22,7 +22,7 @@ pub mod trca;
 pub use channels::ChannelError;
 pub use folds::FoldError;
 pub use mi::{FittedMi, MiConfig, MiError, MiMethod};
-pub use trca::{FittedTrca, TrcaConfig, TrcaError};
+pub use trca::{FittedTrca, TrcaConfig, TrcaError, TrcaWindow, TrcaWindowConfig};
 pub mod stopping;
 pub use stopping::{
     Decision, FittedStopping, Stopper, StoppingCalibration, StoppingError, StoppingSchedule,

@@ -65,6 +65,9 @@ pub enum SsvepError {
     NoSignal,
     #[error(transparent)]
     Filter(#[from] FilterError),
+    /// A calibrated TRCA model as a window decoder (dynamic stopping).
+    #[error("TRCA: {0}")]
+    Trca(#[from] crate::trca::TrcaError),
 }
 
 /// A CCA decoder planned for one window length: references and their bases built once.

@@ -38,6 +38,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::ssvep::{CcaConfig, CcaPlan, FbccaConfig, FbccaPlan, SsvepError};
+use crate::trca::{TrcaWindow, TrcaWindowConfig};
 
 /// Version of [`FittedStopping`]'s serialized form.
 pub const STOPPING_MODEL_VERSION: u32 = 1;
@@ -109,6 +110,44 @@ impl WindowScorer for FbccaPlan {
 
     fn scores(&self, window: &[f64], n_channels: usize) -> Result<Vec<f64>, SsvepError> {
         FbccaPlan::scores(self, window, n_channels)
+    }
+}
+
+impl WindowScorer for TrcaWindow {
+    type Config = TrcaWindowConfig;
+    const KIND: &'static str = "trca";
+
+    fn plan(config: &TrcaWindowConfig, n_samples: usize) -> Result<Self, SsvepError> {
+        Ok(TrcaWindow::new(config, n_samples)?)
+    }
+
+    fn sfreq_hz(config: &TrcaWindowConfig) -> f64 {
+        config.model.config.sfreq_hz
+    }
+
+    fn n_targets(config: &TrcaWindowConfig) -> usize {
+        config.classes.len()
+    }
+
+    /// Template correlations, a negative one as 0 (no likeness at all).
+    fn scores(&self, window: &[f64], n_channels: usize) -> Result<Vec<f64>, SsvepError> {
+        let scores = self.target_scores(window, n_channels)?;
+        Ok(scores.into_iter().map(|s| s.max(0.0)).collect())
+    }
+
+    /// The model's shape and settings, not its numbers (a stored stopping model names it).
+    fn identity(config: &TrcaWindowConfig) -> String {
+        let m = &config.model;
+        format!(
+            "{} ensemble {} classes {:?} of {} x {} samples at {} Hz, {:?}",
+            Self::KIND,
+            config.ensemble,
+            config.classes,
+            m.n_channels,
+            m.n_samples,
+            m.config.sfreq_hz,
+            m.config
+        )
     }
 }
 

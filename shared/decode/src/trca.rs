@@ -58,6 +58,12 @@ pub enum TrcaError {
     Design(#[from] FilterError),
     #[error("TRCA model version {got} is not supported (this build reads v{want})")]
     Version { got: u32, want: u32 },
+    #[error("target {target}: class {class} is not one of the model's {n_classes}")]
+    Class {
+        target: usize,
+        class: usize,
+        n_classes: usize,
+    },
 }
 
 /// A fitted TRCA model.
@@ -250,6 +256,76 @@ impl FittedTrca {
                 )
             })
             .collect())
+    }
+}
+
+/// What [`TrcaWindow`]s are planned from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrcaWindowConfig {
+    pub model: FittedTrca,
+    /// The model's class of each target, in target order.
+    pub classes: Vec<usize>,
+    /// Ensemble TRCA (every class's filter) rather than each class's own.
+    pub ensemble: bool,
+}
+
+/// A fitted model as the decoder of one window length (dynamic stopping's
+/// [`crate::stopping::WindowScorer`]): its templates cut to the window, its scores in target
+/// order.
+#[derive(Debug, Clone)]
+pub struct TrcaWindow {
+    model: FittedTrca,
+    classes: Vec<usize>,
+    ensemble: bool,
+}
+
+impl TrcaWindow {
+    /// The decoder of windows of `n_samples` (longer than the calibration's: its first part).
+    pub fn new(config: &TrcaWindowConfig, n_samples: usize) -> Result<Self, TrcaError> {
+        let n_classes = config.model.n_classes();
+        if let Some((target, &class)) = config
+            .classes
+            .iter()
+            .enumerate()
+            .find(|(_, c)| **c >= n_classes)
+        {
+            return Err(TrcaError::Class {
+                target,
+                class,
+                n_classes,
+            });
+        }
+        Ok(Self {
+            model: config.model.truncated(n_samples),
+            classes: config.classes.clone(),
+            ensemble: config.ensemble,
+        })
+    }
+
+    /// Samples of the window the model reads.
+    pub fn n_samples(&self) -> usize {
+        self.model.n_samples
+    }
+
+    /// Correlation of each target's class for a `(n_channels, n_samples)` channel-major window
+    /// of at least [`TrcaWindow::n_samples`], read for its first that many.
+    pub fn target_scores(&self, window: &[f64], n_channels: usize) -> Result<Vec<f64>, TrcaError> {
+        let m = self.model.n_samples;
+        let n = window.len() / n_channels.max(1);
+        if n_channels != self.model.n_channels || n * n_channels != window.len() || n < m {
+            return Err(TrcaError::Shape {
+                trial: 0,
+                n_values: window.len(),
+                n_channels: self.model.n_channels,
+                n_samples: m,
+            });
+        }
+        let cut: Vec<f64> = window
+            .chunks(n.max(1))
+            .flat_map(|channel| channel[..m].iter().copied())
+            .collect();
+        let scores = self.model.scores(&cut, self.ensemble)?;
+        Ok(self.classes.iter().map(|&c| scores[c]).collect())
     }
 }
 
