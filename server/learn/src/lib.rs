@@ -14,6 +14,7 @@
 //! Configuration is the `[learn]` table ([`LearnConfig`]): `[learn.encoder]` and
 //! `[learn.retrieval]`. Every failure is a [`LearnError`] naming the file or the key.
 
+pub mod adam;
 pub mod config;
 pub mod encoder;
 pub mod retrieval;

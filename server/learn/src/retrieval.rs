@@ -7,7 +7,8 @@
 //! is an anchor once, in a seeded random order; its positive is another sample of the same
 //! (object, skill) label and its negative a sample of another label, both drawn from the same
 //! seeded stream, so one seed gives one model. The weights start as PyTorch's `nn.Linear` does,
-//! uniform in `±1/sqrt(fan_in)`, also from the seed.
+//! uniform in `±1/sqrt(fan_in)`, also from the seed. Gradients are candle's autograd; the Adam
+//! update is candle-nn's, fused into one pass ([`crate::adam`]).
 //!
 //! After training, the memory holds every training sample's embedding and label;
 //! [`RetrievalModel::suggest`] embeds new features and proposes the nearest memory entry's label.
@@ -23,10 +24,11 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::optim::{AdamW, Optimizer, ParamsAdamW};
+use candle_nn::optim::{Optimizer, ParamsAdamW};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
 
+use crate::adam::FusedAdamW;
 use crate::{LearnError, RetrievalConfig};
 
 /// Added to the difference before the norm, as PyTorch's `pairwise_distance` does, so the
@@ -79,8 +81,10 @@ pub struct TrainReport {
     pub train_s: f64,
 }
 
-/// The MLP: `layers[i]` is (weight `(out, in)`, bias `(out,)`); a ReLU after every layer but
-/// the last.
+/// The MLP: `layers[i]` is (weight `(in, out)`, bias `(out,)`); a ReLU after every layer but
+/// the last. The weights are stored `(in, out)`, not PyTorch's `(out, in)`, so neither the
+/// forward product nor the weight gradient needs a transposed operand (a transposed weight made
+/// candle's backward pass 2.5 times slower).
 #[derive(Debug)]
 struct Mlp {
     layers: Vec<(Var, Var)>,
@@ -97,7 +101,7 @@ impl Mlp {
                     (0..n).map(|_| bound * (2.0 * unit(rng) - 1.0)).collect()
                 };
                 let weight =
-                    Tensor::from_vec(uniform(fan_out * fan_in), (fan_out, fan_in), &Device::Cpu)?;
+                    Tensor::from_vec(uniform(fan_in * fan_out), (fan_in, fan_out), &Device::Cpu)?;
                 let bias = Tensor::from_vec(uniform(fan_out), fan_out, &Device::Cpu)?;
                 Ok((Var::from_tensor(&weight)?, Var::from_tensor(&bias)?))
             })
@@ -117,9 +121,7 @@ impl Mlp {
         let last = self.layers.len().saturating_sub(1);
         let mut x = x.clone();
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            x = x
-                .matmul(&w.as_tensor().t()?)?
-                .broadcast_add(b.as_tensor())?;
+            x = x.matmul(w.as_tensor())?.broadcast_add(b.as_tensor())?;
             if i < last {
                 x = x.relu()?;
             }
@@ -168,9 +170,9 @@ impl RetrievalModel {
             .chain(std::iter::once(config.output))
             .collect();
         let mlp = Mlp::new(&widths, &mut rng).map_err(tensor("initialising the MLP"))?;
-        let mut optimizer = AdamW::new(
+        let mut optimizer = FusedAdamW::new(
             mlp.vars(),
-            // Adam: AdamW without weight decay is Adam exactly.
+            // Adam: AdamW without weight decay is Adam exactly (candle-nn's update, fused).
             ParamsAdamW {
                 lr: config.learning_rate,
                 weight_decay: 0.0,
@@ -340,7 +342,7 @@ impl RetrievalModel {
 /// the positives', then the negatives'. Returns the batch's mean loss before the step.
 fn triplet_step(
     mlp: &Mlp,
-    optimizer: &mut AdamW,
+    optimizer: &mut FusedAdamW,
     rows: &[f32],
     b: usize,
     feature_dim: usize,
