@@ -3,8 +3,9 @@
 //! the latency budget, the live EEG traces are drawn at >= 30 fps from the simulated source, the
 //! participant's screen is mirrored over the camera view, and the session buttons send controls:
 //! Start session starts the server's session (its calibration shows in the mirror) and the
-//! header's Stop ends it; in a running session, an object chosen by clicking its override
-//! button is the one the session goes on with, and the mirror names the flickering objects.
+//! header's Stop ends it, as it ends the SSVEP calibration Calibrate SSVEP starts; in a running
+//! session, an object chosen by clicking its override button is the one the session goes on
+//! with (no confirmation window), and the mirror names the flickering objects.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
@@ -84,6 +85,8 @@ fn status(now_us: i64, since_us: i64, proposal: Option<&str>) -> SessionStatus {
         }),
         mi_cv_accuracy: Some(0.81),
         emg_margin: Some(2.2),
+        mi2_cv_accuracy: Some(0.9),
+        ssvep_cv_accuracy: Some(0.75),
     }
 }
 
@@ -312,6 +315,8 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
     assert_eq!(text(&b, "#session-proposal").await, "object sponge");
     assert_eq!(text(&b, "#mi-cv-accuracy").await, "81 %");
     assert_eq!(text(&b, "#emg-margin").await, "2.20 ×");
+    assert_eq!(text(&b, "#mi2-cv-accuracy").await, "90 %");
+    assert_eq!(text(&b, "#ssvep-cv-accuracy").await, "75 %");
     assert_eq!(
         int(&b, "return document.querySelectorAll('#skills li').length").await,
         2
@@ -477,6 +482,33 @@ async fn start_session_runs_the_servers_session_and_the_header_stop_ends_it() {
         "the mirror of the fixation screen",
         "return document.querySelector('#mirror[data-screen=\"fixation\"]') !== null",
         Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
+
+    // Calibrate SSVEP runs the session's SSVEP calibration: its first cue is in the mirror;
+    // the header's Stop ends it, and the session can start after it.
+    click(&b, "#ssvep-calibration").await;
+    b.wait_for(
+        "the SSVEP calibration's first cue in the mirror",
+        "const t = document.getElementById('mirror-text'); \
+         return t && t.textContent.startsWith('Look at the ')",
+        Duration::from_secs(10),
+    )
+    .await
+    .unwrap();
+    assert_eq!(
+        int(&b, &count_log_lines("SSVEP calibration starts")).await,
+        1
+    );
+    click(&b, "#stop").await;
+    b.wait_for(
+        "the SSVEP calibration's end in the log",
+        &format!(
+            "return ({}) > 0",
+            count_log_lines("SSVEP calibration ended").trim_start_matches("return ")
+        ),
+        Duration::from_secs(10),
     )
     .await
     .unwrap();

@@ -258,6 +258,10 @@ pub enum ControlCommand {
     },
     /// The EMG calibration: three "Rest" and three "Clench" windows of 500 ms.
     RunEmgCalibration,
+    /// The session's SSVEP calibration (cued flickers of the tabletop scene's objects at the
+    /// session's frequencies), its TRCA model fitted and stored for the participant; refused
+    /// while a session runs.
+    CalibrateSsvep,
     /// Show the cursor over the current scene at `position`, moving along `axis`.
     ShowCursor {
         position: CursorPosition,

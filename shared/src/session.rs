@@ -65,6 +65,13 @@ pub struct SessionStatus {
     /// Calibrations in use: MI cross-validated accuracy, EMG margin.
     pub mi_cv_accuracy: Option<f64>,
     pub emg_margin: Option<f64>,
+    /// The cursor's 2-class (left vs right hand) MI, cross-validated accuracy.
+    #[serde(default)]
+    pub mi2_cv_accuracy: Option<f64>,
+    /// The SSVEP calibration's cross-validated accuracy: of `[session] ssvep_method`'s TRCA
+    /// (plain TRCA's while the method is CCA, which does not use the model).
+    #[serde(default)]
+    pub ssvep_cv_accuracy: Option<f64>,
 }
 
 /// New EEG samples of a few channels for the dashboard's scrolling traces (decimated), µV.

@@ -200,6 +200,9 @@ fn client_examples() -> Vec<ClientMessage> {
             command: ControlCommand::RunEmgCalibration,
         },
         ClientMessage::Control {
+            command: ControlCommand::CalibrateSsvep,
+        },
+        ClientMessage::Control {
             command: ControlCommand::ShowCursor {
                 position: CursorPosition {
                     x: 0.5,
@@ -330,6 +333,8 @@ fn server_examples() -> Vec<ServerMessage> {
                 }),
                 mi_cv_accuracy: Some(0.81),
                 emg_margin: Some(2.2),
+                mi2_cv_accuracy: Some(0.9),
+                ssvep_cv_accuracy: Some(0.75),
             }),
         },
         ServerMessage::ScreenMirror {

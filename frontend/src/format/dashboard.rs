@@ -736,6 +736,8 @@ mod tests {
             }),
             mi_cv_accuracy: None,
             emg_margin: None,
+            mi2_cv_accuracy: None,
+            ssvep_cv_accuracy: None,
         };
         assert_eq!(
             override_choice(&status),

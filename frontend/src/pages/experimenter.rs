@@ -302,6 +302,8 @@ pub fn ExperimenterPage() -> impl IntoView {
                     seed: js_sys::Math::random().to_bits(),
                 })>"MI 2-class calibration (4 × 5 per class)"</button>
                 <button id="emg-calibration" on:click=command(ControlCommand::RunEmgCalibration)>"EMG calibration"</button>
+                // The session's TRCA calibration: fitted and stored for the participant.
+                <button id="ssvep-calibration" on:click=command(ControlCommand::CalibrateSsvep)>"Calibrate SSVEP"</button>
             </section>
             <section class="clients">
                 <table id="clients">

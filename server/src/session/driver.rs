@@ -400,6 +400,11 @@ impl Runner {
         let status = SessionStatus {
             mi_cv_accuracy: summary.mi_cv_accuracy,
             emg_margin: summary.emg_margin,
+            mi2_cv_accuracy: summary.mi2_cv_accuracy,
+            ssvep_cv_accuracy: models
+                .ssvep
+                .as_ref()
+                .map(|m| m.shown_accuracy(cfg.ssvep_method)),
             ..super::new_status(&task.name, "idle", String::new(), now)
         };
         let eeg_source = live

@@ -1,6 +1,7 @@
 //! Sessions started from the dashboard inside `noir serve`: one at a time; calibration of what
 //! the participant has no stored model for, then the loop, then the report in the recording
-//! folder. The experimenter's pause, resume, override and stop reach the running loop through
+//! folder. The dashboard's SSVEP calibration runs here too, between sessions, and stores its
+//! TRCA model with the participant's others. The experimenter's pause, resume, override and stop reach the running loop through
 //! a channel ([`Input`]).
 
 use std::path::PathBuf;
@@ -92,6 +93,76 @@ impl SessionManager {
         );
         let this = Arc::clone(self);
         tokio::spawn(async move { this.run(task, rx).await });
+    }
+
+    /// The session's SSVEP calibration on its own (between sessions): fitted, stored with the
+    /// participant's models and shown on the dashboard.
+    fn calibrate_ssvep(self: &Arc<Self>, who: &str) {
+        const WHAT: &str = "calibrate_ssvep";
+        let mut running = self.running();
+        if running.as_ref().is_some_and(|tx| !tx.is_closed()) {
+            drop(running);
+            return self.refuse(
+                who,
+                WHAT,
+                "a session or calibration is running; stop it first",
+            );
+        }
+        if !self.stimulus.photosensitivity_acknowledged() {
+            drop(running);
+            return self.refuse(
+                who,
+                WHAT,
+                "the photosensitivity warning has not been acknowledged",
+            );
+        }
+        // Holds the slot, so no session starts meanwhile; a stop ends the calibration's run.
+        let (tx, rx) = mpsc::unbounded_channel();
+        *running = Some(tx);
+        drop(running);
+        self.hub
+            .log(LogLevel::Info, format!("{who}: SSVEP calibration starts"));
+        let this = Arc::clone(self);
+        tokio::spawn(async move {
+            // The slot stays taken while the receiver lives.
+            let _held = rx;
+            let outcome = this.run_ssvep_calibration().await;
+            *this.running() = None;
+            match outcome {
+                Ok(text) => this.hub.log(LogLevel::Info, text),
+                Err(e) => this
+                    .hub
+                    .log(LogLevel::Warn, format!("SSVEP calibration ended: {e}")),
+            }
+        });
+    }
+
+    async fn run_ssvep_calibration(&self) -> Result<String, String> {
+        let cfg = &self.config.session;
+        let participant = &cfg.participant;
+        let simulated = self.live.sim_intent().is_some();
+        let mut models = Models::load(&cfg.models_dir, participant).unwrap_or_else(|e| {
+            self.hub.log(
+                LogLevel::Warn,
+                format!("SSVEP calibration: the stored models are not usable ({e}); only the SSVEP model is stored"),
+            );
+            Models::default()
+        });
+        let model =
+            super::calibrate_ssvep(&self.live, &self.stimulus, cfg, &self.config.eeg, simulated)
+                .await
+                .map_err(|e| e.to_string())?;
+        let accuracy = model.shown_accuracy(cfg.ssvep_method);
+        models.ssvep = Some(model);
+        models
+            .save(&cfg.models_dir, participant)
+            .map_err(|e| format!("the model is not stored: {e}"))?;
+        Ok(format!(
+            "SSVEP calibration stored for participant {participant}: {:.0}% cross-validated \
+             ({}; a session uses it when ssvep_method is trca or etrca)",
+            accuracy * 100.0,
+            cfg.ssvep_method.name()
+        ))
     }
 
     async fn run(self: Arc<Self>, task: tasks_check::Task, inputs: mpsc::UnboundedReceiver<Input>) {
@@ -202,6 +273,7 @@ impl SessionControl for Controls {
         let m = &self.0;
         match command {
             ControlCommand::StartSession { task } => m.start(who, task),
+            ControlCommand::CalibrateSsvep => m.calibrate_ssvep(who),
             ControlCommand::PauseSession => m.send(who, "pause_session", Input::Pause),
             ControlCommand::ResumeSession => m.send(who, "resume_session", Input::Resume),
             ControlCommand::Override { index } => m.send(who, "override", Input::Override(*index)),

@@ -82,8 +82,21 @@ fn show_calibration(hub: &crate::hub::Hub, detail: String, ends_server_us: Optio
         ends_server_us,
         mi_cv_accuracy: last.as_ref().and_then(|s| s.mi_cv_accuracy),
         emg_margin: last.as_ref().and_then(|s| s.emg_margin),
+        mi2_cv_accuracy: last.as_ref().and_then(|s| s.mi2_cv_accuracy),
+        ssvep_cv_accuracy: last.as_ref().and_then(|s| s.ssvep_cv_accuracy),
         ..new_status(&task, "calibration", detail, hub.now_us())
     });
+}
+
+/// Put a finished calibration's accuracy (or margin) on the dashboard, the rest as it was.
+fn show_result(
+    hub: &crate::hub::Hub,
+    set: impl FnOnce(&mut noir_protocol::session::SessionStatus),
+) {
+    if let Some(mut status) = hub.session_status() {
+        set(&mut status);
+        hub.set_session_status(status);
+    }
 }
 
 /// A status with nothing decided yet.
@@ -106,6 +119,8 @@ pub fn new_status(
         choice: None,
         mi_cv_accuracy: None,
         emg_margin: None,
+        mi2_cv_accuracy: None,
+        ssvep_cv_accuracy: None,
     }
 }
 
@@ -248,6 +263,7 @@ pub async fn calibrate_emg(
         format!("EMG calibration: clench/rest margin {:.2}", model.margin),
         None,
     );
+    show_result(stimulus.hub(), |s| s.emg_margin = Some(model.margin));
     stimulus.hub().log(
         LogLevel::Info,
         format!(
@@ -328,6 +344,15 @@ pub async fn calibrate_mi(
         ),
         None,
     );
+    let two_class = plan.classes.len() == 2;
+    show_result(stimulus.hub(), |s| {
+        let shown = if two_class {
+            &mut s.mi2_cv_accuracy
+        } else {
+            &mut s.mi_cv_accuracy
+        };
+        *shown = Some(model.cv_accuracy);
+    });
     stimulus.hub().log(
         LogLevel::Info,
         format!(
@@ -451,7 +476,7 @@ pub async fn calibrate_ssvep(
     let (trials, presented_hz) = result?;
     let model = models::fit_ssvep(&trials, &cfg.freqs_hz, &presented_hz, Some(eeg.line_hz))?;
     let method = cfg.ssvep_method;
-    let accuracy = model.cv_accuracy(method).unwrap_or(model.cv_accuracy_trca);
+    let accuracy = model.shown_accuracy(method);
     show_calibration(
         stimulus.hub(),
         format!(
@@ -462,6 +487,7 @@ pub async fn calibrate_ssvep(
         ),
         None,
     );
+    show_result(stimulus.hub(), |s| s.ssvep_cv_accuracy = Some(accuracy));
     stimulus.hub().log(
         LogLevel::Info,
         format!(

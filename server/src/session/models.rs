@@ -70,6 +70,12 @@ impl SsvepModel {
         }
     }
 
+    /// The accuracy the dashboard shows for `method`: its own, plain TRCA's for CCA (which
+    /// does not use the model).
+    pub fn shown_accuracy(&self, method: SsvepMethod) -> f64 {
+        self.cv_accuracy(method).unwrap_or(self.cv_accuracy_trca)
+    }
+
     /// Calibrated on these frequencies, in this order (else the classes mean other targets).
     pub fn fits(&self, freqs_hz: &[f64]) -> bool {
         self.freqs_hz == freqs_hz

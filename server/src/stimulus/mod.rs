@@ -433,6 +433,7 @@ impl Stimulus {
             ControlCommand::Stop => self.stop(&format!("stopped by {who}")),
             // The session manager takes these before they reach the stimulus controller.
             ControlCommand::StartSession { .. }
+            | ControlCommand::CalibrateSsvep
             | ControlCommand::PauseSession
             | ControlCommand::ResumeSession
             | ControlCommand::Override { .. } => {

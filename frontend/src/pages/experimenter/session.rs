@@ -65,9 +65,17 @@ pub fn session_panel(status: Status, now_server_us: Now) -> impl IntoView {
                     <span id="mi-cv-accuracy">
                         {move || status.with(|s| dashboard::percent(s.as_ref().and_then(|s| s.mi_cv_accuracy)))}
                     </span>
+                    ", 2-class MI "
+                    <span id="mi2-cv-accuracy">
+                        {move || status.with(|s| dashboard::percent(s.as_ref().and_then(|s| s.mi2_cv_accuracy)))}
+                    </span>
                     ", EMG margin "
                     <span id="emg-margin">
                         {move || status.with(|s| dashboard::ratio(s.as_ref().and_then(|s| s.emg_margin)))}
+                    </span>
+                    ", SSVEP "
+                    <span id="ssvep-cv-accuracy">
+                        {move || status.with(|s| dashboard::percent(s.as_ref().and_then(|s| s.ssvep_cv_accuracy)))}
                     </span>
                 </dd>
             </dl>
