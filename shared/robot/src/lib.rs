@@ -19,6 +19,7 @@ pub mod sim;
 pub mod skills;
 pub mod tiago;
 pub mod triggers;
+pub mod twin;
 
 pub use backend::{RobotBackend, RobotState, SkillStatus};
 pub use error::{LoadError, SceneError, SkillError};
@@ -28,3 +29,4 @@ pub use scene::{ObjectSpec, Role, SceneSpec, Shape};
 pub use sim::{FrankaConfig, FrankaSim};
 pub use skills::{SkillCommand, SkillName, SkillRequest};
 pub use tiago::TiagoSim;
+pub use twin::{Divergence, TwinError, Twinned};
