@@ -30,6 +30,32 @@ pub struct Config {
     pub perception: crate::perception::PerceptionConfig,
     /// The what / how / where / confirm loop and its calibration.
     pub session: SessionConfig,
+    /// `[robot]`: what runs the session's skills.
+    #[serde(default)]
+    pub robot: RobotSection,
+}
+
+/// `[robot]`: the task's simulator, or a lab's robot through ROS with the simulator as its
+/// twin (the world model: where the objects are, what the camera view shows, whether the goal
+/// holds).
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotSection {
+    /// `sim` or `ros`.
+    pub backend: RobotBackendKind,
+    /// `[robot.ros]`: the lab's robot (docs/robot-bridge.md); read when `backend = "ros"`.
+    pub ros: noir_ros::RosConfig,
+}
+
+/// `robot.backend`.
+#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotBackendKind {
+    /// The task's simulator runs the skills.
+    #[default]
+    Sim,
+    /// `[robot.ros]`'s robot runs them; the simulator mirrors every command.
+    Ros,
 }
 
 /// `[session]`: windows and steps of the decision loop (the paper's by default).
@@ -522,6 +548,15 @@ impl Config {
         self.session
             .validate()
             .map_err(|(key, problem)| bad(&key, problem))?;
+        if self.robot.backend == RobotBackendKind::Ros {
+            match self.robot.ros.check() {
+                Err(noir_ros::RosError::Config { field, reason }) => {
+                    return Err(bad(&format!("robot.ros.{field}"), reason));
+                }
+                Err(e) => return Err(bad("robot.ros", e.to_string())),
+                Ok(_) => {}
+            }
+        }
         let token = &self.server.experimenter_token;
         if !token.is_empty() && token.chars().count() < MIN_TOKEN_CHARS {
             return Err(bad(

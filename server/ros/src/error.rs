@@ -7,6 +7,12 @@ use thiserror::Error;
 /// Why the ROS backend could not do what was asked.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum RosError {
+    /// A roscore of our own could not be started.
+    #[error("roscore: {message}")]
+    Roscore {
+        /// Why.
+        message: String,
+    },
     /// A setting is not usable.
     #[error("ros setting {field}: {reason}")]
     Config {

@@ -23,6 +23,7 @@ pub mod controller;
 pub mod error;
 mod link;
 pub mod msgs;
+pub mod roscore;
 pub mod wire;
 
 pub use backend::{LinkStats, RosBackend};

@@ -20,7 +20,7 @@ use noir_ros::{RosBackend, RosConfig, Transport};
 use roslibrust::ros1::NodeHandle;
 
 mod common;
-use common::{free_port, ms, ros_installed, rostopic, start_roscore, until};
+use common::{ms, ros_installed, rostopic, start_roscore, until};
 
 const POSE_TOPIC: &str = "/cartesian_impedance_example_controller/equilibrium_pose";
 
@@ -44,11 +44,9 @@ fn ros1_backend_against_a_real_roscore() {
 }
 
 async fn run() {
-    let port = free_port();
-    let master_uri = format!("http://127.0.0.1:{port}");
     let t0 = Instant::now();
-    let core = start_roscore(port, &master_uri);
-    let home = core.home.0.clone();
+    let core = start_roscore();
+    let master_uri = core.master_uri().to_owned();
 
     // The message definitions match what the installed ROS says.
     for (ty, md5) in [
@@ -139,12 +137,12 @@ async fn run() {
     }
 
     // 2. Debian's rostopic reads the goal and the pose goal off the wire; rostopic pub answers.
-    let echo_cmd = rostopic(&master_uri, &home, &["echo", "-n", "1", &topics.command])
+    let echo_cmd = rostopic(&core, &["echo", "-n", "1", &topics.command])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let echo_pose = rostopic(&master_uri, &home, &["echo", "-n", "1", POSE_TOPIC])
+    let echo_pose = rostopic(&core, &["echo", "-n", "1", POSE_TOPIC])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -191,8 +189,7 @@ async fn run() {
     let done = format!(r#"data: '{{"goal_id":"{goal_id}","state":"done","held_object":null}}'"#);
     let t_pub = Instant::now();
     let pub_out = rostopic(
-        &master_uri,
-        &home,
+        &core,
         &["pub", "-1", &topics.status, "std_msgs/String", &done],
     )
     .stdout(Stdio::null())

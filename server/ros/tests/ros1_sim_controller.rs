@@ -15,7 +15,7 @@ use noir_ros::controller::{Pacing, spawn_controller};
 use noir_ros::{RosBackend, RosConfig, Transport};
 
 mod common;
-use common::{free_port, ms, ros_installed, start_roscore, until};
+use common::{ms, ros_installed, start_roscore, until};
 
 #[test]
 fn skills_run_on_the_simulator_behind_a_real_roscore() {
@@ -37,9 +37,8 @@ fn skills_run_on_the_simulator_behind_a_real_roscore() {
 }
 
 async fn run() {
-    let port = free_port();
-    let master_uri = format!("http://127.0.0.1:{port}");
-    let _core = start_roscore(port, &master_uri);
+    let core = start_roscore();
+    let master_uri = core.master_uri().to_owned();
     let config = RosConfig {
         transport: Transport::Ros1,
         master_uri: master_uri.clone(),

@@ -322,6 +322,8 @@ async fn session(
         models,
         Some(script),
     )?
+    .with_robot(&config.robot)
+    .await?
     .with_journal(journal)?;
     let (log, result) = runner.run().await;
     Ok((log, result.err().map(|e| e.to_string())))

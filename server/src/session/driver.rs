@@ -16,9 +16,10 @@ use noir_protocol::stimulus::{CursorAxis, CursorPosition, MiCue, Screen};
 use noir_protocol::{ControlCommand, LogLevel};
 use noir_robot::backend::{RobotBackend, SkillStatus};
 use noir_robot::goals::{self, GoalReport};
-use noir_robot::skills::Workspace;
+use noir_robot::skills::{RobotKind, Workspace};
 use noir_robot::tiago::TiagoConfig;
-use noir_robot::{FrankaSim, TiagoSim};
+use noir_robot::{FrankaSim, TiagoSim, Twinned};
+use noir_ros::{RosBackend, Transport};
 use noir_session::{
     Command, Event, LoopConfig, ObjectChoice, ParamValue, Proposal, Record, RecordKind, Session,
     SkillCatalog, SkillOutcome, Stage,
@@ -31,7 +32,7 @@ use super::models::{Models, pick_rows, wait_for_eeg};
 use super::participant::{self, Script, Want};
 use crate::camera::View;
 use crate::camera::robot_view::{SimCamera, TiagoCamera, franka_view, tiago_view};
-use crate::config::{CursorMode, EegConfig, SessionConfig};
+use crate::config::{CursorMode, EegConfig, RobotBackendKind, RobotSection, SessionConfig};
 use crate::hub::Hub;
 use crate::live::Live;
 use crate::live::ssvep::{self, FlickerWindow};
@@ -130,6 +131,8 @@ pub struct SessionLog {
     /// The EEG the decisions were made on: the open stream's name (for the replay participant
     /// it names the recorded sets), else `eeg.source`.
     pub eeg_source: String,
+    /// What ran the skills: the simulator, or a ROS robot with the simulator as its twin.
+    pub robot: String,
 }
 
 impl SessionLog {
@@ -147,6 +150,7 @@ impl SessionLog {
             resumed_after_steps: 0,
             models,
             eeg_source: String::new(),
+            robot: String::new(),
         }
     }
 }
@@ -203,9 +207,13 @@ pub struct Runner {
     cfg: SessionConfig,
     eeg_cfg: EegConfig,
     task: Task,
-    /// The simulated robot (the Franka's physics or the kinematic Tiago), shared with the
-    /// camera that renders it.
+    /// What runs the skills: `world` itself, or a ROS robot twinned with it.
     robot: Arc<Mutex<dyn RobotBackend + Send>>,
+    /// The simulator (the Franka's physics or the kinematic Tiago): the world model the camera
+    /// renders, the catalog reads and the journal restores.
+    world: Arc<Mutex<dyn RobotBackend + Send>>,
+    /// The ROS robot, when `[robot] backend = "ros"` (the same object as `robot`).
+    ros: Option<Arc<Mutex<Twinned<RosBackend>>>>,
     camera: Box<dyn SceneSource>,
     /// Tiago's arm reach, m (what it can grasp without driving).
     reach_m: f64,
@@ -411,9 +419,14 @@ impl Runner {
             .eeg()
             .info()
             .map_or_else(|| live.eeg().spec().to_owned(), |i| i.name);
+        let robot_desc = match task.robot {
+            tasks_check::TaskRobot::Franka => "simulated Franka (rapier3d)",
+            tasks_check::TaskRobot::Tiago => "simulated Tiago (kinematic)",
+        };
         Ok(Runner {
             log: SessionLog {
                 eeg_source,
+                robot: robot_desc.into(),
                 ..SessionLog::new(&task.name, now, summary)
             },
             hub,
@@ -422,7 +435,9 @@ impl Runner {
             cfg,
             eeg_cfg,
             task,
+            world: Arc::clone(&robot),
             robot,
+            ros: None,
             camera,
             reach_m,
             view: franka_view(),
@@ -444,6 +459,60 @@ impl Runner {
         })
     }
 
+    /// Run the skills on the robot `config` names. For `ros`: connect to the lab's robot and
+    /// make the task's simulator its twin (docs/robot-bridge.md); refused, naming the key, when
+    /// the robot is not the task's or lacks the task's named poses.
+    pub async fn with_robot(mut self, config: &RobotSection) -> Result<Self, SessionFailure> {
+        if config.backend == RobotBackendKind::Sim {
+            return Ok(self);
+        }
+        let fail = |reason: String| SessionFailure::Task {
+            task: self.task.name.clone(),
+            reason,
+        };
+        let ros = &config.ros;
+        let wanted = match self.task.robot {
+            tasks_check::TaskRobot::Franka => RobotKind::Franka,
+            tasks_check::TaskRobot::Tiago => RobotKind::Tiago,
+        };
+        if ros.robot != wanted {
+            return Err(fail(format!(
+                "the task is for the {wanted:?}, and robot.ros.robot is {:?}",
+                ros.robot
+            )));
+        }
+        let missing: Vec<&str> = self
+            .task
+            .poses
+            .iter()
+            .map(|p| p.id.as_str())
+            .filter(|id| !ros.named_poses.contains_key(*id))
+            .collect();
+        if !missing.is_empty() {
+            return Err(fail(format!(
+                "robot.ros.named_poses lacks the task's poses {missing:?}"
+            )));
+        }
+        let backend = RosBackend::connect(ros.clone())
+            .await
+            .map_err(|e| fail(format!("robot.ros: {e}")))?;
+        let twinned =
+            Twinned::new(backend, Arc::clone(&self.world)).map_err(|e| fail(e.to_string()))?;
+        let twinned = Arc::new(Mutex::new(twinned));
+        let wire = match ros.transport {
+            Transport::Ros1 => format!("ROS 1 at {}", ros.master_uri),
+            Transport::Rosbridge => format!("rosbridge at {}", ros.rosbridge_url),
+        };
+        self.log.robot = format!(
+            "{wanted:?} over {wire} (namespace {}), the simulator as its twin",
+            ros.namespace
+        );
+        self.info(format!("session: robot: {}", self.log.robot));
+        self.robot = Arc::clone(&twinned) as Arc<Mutex<dyn RobotBackend + Send>>;
+        self.ros = Some(twinned);
+        Ok(self)
+    }
+
     /// Take the experimenter's commands from `inputs`.
     pub fn with_inputs(
         mut self,
@@ -462,7 +531,8 @@ impl Runner {
         };
         let entries = super::journal::read(&path).map_err(fail)?;
         let restored = {
-            let mut sim = lock(&self.robot);
+            // The twin only: a real robot is already where the earlier run left it.
+            let mut sim = lock(&self.world);
             super::journal::replay(&path, &mut *sim, &entries).map_err(fail)?
         };
         if restored > 0 {
@@ -1737,11 +1807,27 @@ impl Runner {
         };
         self.rest();
         let end_us = self.now();
+        // A ROS robot's own word on why it stopped (aborted, no controller), and where the
+        // twin no longer matches it.
+        let robot_said = self.ros.as_ref().and_then(|t| {
+            let mut t = lock(t);
+            for d in t.take_divergences() {
+                self.hub.log(
+                    LogLevel::Warn,
+                    format!("session execute: robot and twin differ: {}", d.what),
+                );
+            }
+            t.robot().last_error().map(|e| e.to_string())
+        });
         let (outcome, text) = match status {
             Some(SkillStatus::Done { .. }) => (SkillOutcome::Completed, "completed".to_owned()),
-            Some(SkillStatus::Interrupted { .. }) => {
-                (SkillOutcome::Interrupted, "interrupted".to_owned())
-            }
+            Some(SkillStatus::Interrupted { .. }) => (
+                SkillOutcome::Interrupted,
+                match robot_said.filter(|_| !interrupted) {
+                    Some(why) => format!("interrupted by the robot: {why}"),
+                    None => "interrupted".to_owned(),
+                },
+            ),
             other => {
                 let reason = format!("ended as {other:?}");
                 (

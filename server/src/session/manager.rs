@@ -200,7 +200,7 @@ impl SessionManager {
             ..Script::new(task.solution.clone())
         });
         let name = task.name.clone();
-        let runner = match Runner::new(
+        let built = match Runner::new(
             Arc::clone(&self.hub),
             Arc::clone(&self.stimulus),
             Arc::clone(&self.live),
@@ -209,8 +209,12 @@ impl SessionManager {
             task,
             models,
             script,
-        )
-        .and_then(|r| r.with_journal(journal::path_for(&self.recording_dir(), &name)))
+        ) {
+            Ok(r) => r.with_robot(&self.config.robot).await,
+            Err(e) => Err(e),
+        };
+        let runner = match built
+            .and_then(|r| r.with_journal(journal::path_for(&self.recording_dir(), &name)))
         {
             Ok(r) => r.with_inputs(inputs),
             Err(e) => return self.ended(&e.to_string()),

@@ -152,6 +152,9 @@ pub fn markdown(log: &SessionLog, m: &Metrics) -> String {
     if !log.eeg_source.is_empty() {
         let _ = writeln!(s, "EEG: {}\n", log.eeg_source);
     }
+    if !log.robot.is_empty() {
+        let _ = writeln!(s, "Robot: {}\n", log.robot);
+    }
     let _ = writeln!(
         s,
         "| task | solved | horizon (skills) | skills run | attempts until success | task time (s) | human time share |"
