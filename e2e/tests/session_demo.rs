@@ -13,16 +13,25 @@
 //!   channels while the looked-at object flickers at that rate on the page; synthetic EMG for a
 //!   clench). Calibrated on those trials, it solves WipeSpill and the Tiago's TrashDisposal; the
 //!   goals hold, every stage is in the recording, the replayed trials are marked in it.
+//!   WipeSpill's robot is a ROS robot (`[robot] backend = "ros"`): a real roscore, and NOIR's
+//!   reference controller node with the task's simulator behind it as the lab's Franka; the
+//!   session's own simulator is only its twin, and the goal is also checked on the robot.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use noir_e2e::{TEST_TOKEN, init_test_logging, workspace_root};
+use noir_robot::backend::{RobotBackend, RobotState, SkillStatus};
+use noir_robot::skills::{RobotKind, SkillCommand, SkillSchema};
+use noir_robot::{FrankaSim, SkillError, goals};
 use noir_server::Config;
-use noir_server::config::CursorMode;
+use noir_server::config::{CursorMode, RobotBackendKind};
 use noir_server::recording::xdf::{XdfFile, XdfValues, read_xdf};
 use noir_server::session::demo::{DemoOptions, DemoParticipant, run_demo};
+use noir_server::session::stand_in::{self, StandIn};
+use noir_server::tasks::tasks_check;
 
 /// A fresh scratch folder for the `name` session, once logging is on; `None` (having said
 /// what is skipped) without Chromium.
@@ -257,6 +266,55 @@ fn replay_config(
     config
 }
 
+/// The lab's robot of the ROS session: a simulator the test can still read once the
+/// controller node runs it.
+struct SharedSim(Arc<Mutex<FrankaSim>>);
+
+impl SharedSim {
+    fn sim(&self) -> std::sync::MutexGuard<'_, FrankaSim> {
+        self.0.lock().unwrap()
+    }
+}
+
+impl RobotBackend for SharedSim {
+    fn robot(&self) -> RobotKind {
+        self.sim().robot()
+    }
+    fn skill_schemas(&self) -> Vec<SkillSchema> {
+        self.sim().skill_schemas()
+    }
+    fn start_skill(&mut self, command: &SkillCommand) -> Result<(), SkillError> {
+        self.sim().start_skill(command)
+    }
+    fn advance(&mut self, duration_s: f64) -> SkillStatus {
+        self.sim().advance(duration_s)
+    }
+    fn interrupt(&mut self) {
+        self.sim().interrupt();
+    }
+    fn state(&self) -> RobotState {
+        self.sim().state()
+    }
+}
+
+/// A roscore and the reference controller node running `task`'s scene on a simulator in real
+/// time (`noir robot-sim --roscore`): a lab's Franka as NOIR sees it over ROS 1. The config's
+/// `[robot]` points at it.
+async fn ros_robot(
+    config: &mut Config,
+    task: &tasks_check::Task,
+) -> (StandIn, Arc<Mutex<FrankaSim>>) {
+    let sim = Arc::new(Mutex::new(FrankaSim::new(&task.scene).unwrap()));
+    let make = || Ok(Box::new(SharedSim(Arc::clone(&sim))) as Box<dyn RobotBackend + Send>);
+    let robot = stand_in::start(make, &config.robot.ros, true)
+        .await
+        .unwrap();
+    config.robot.backend = RobotBackendKind::Ros;
+    config.robot.ros.master_uri.clone_from(&robot.master_uri);
+    config.robot.ros.wait_for_controller_s = 5.0;
+    (robot, sim)
+}
+
 /// The lines of the string streams named `name` (any, for `None`).
 fn strings<'a>(xdf: &'a XdfFile, name: Option<&str>) -> Vec<&'a str> {
     xdf.streams
@@ -312,7 +370,21 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
             recalibrate: task == "WipeSpill",
             ..opts.clone()
         };
-        let outcome = run_demo(config.clone(), &opts, |p, e| {
+        let mut config = config.clone();
+        let spec = tasks_check::load_task(&opts.tasks_dir, task).unwrap();
+        let lab = if task == "WipeSpill" {
+            if noir_ros::roscore::on_path("roscore").is_some() {
+                Some(ros_robot(&mut config, &spec).await)
+            } else {
+                eprintln!(
+                    "SKIPPED: WipeSpill over ROS (roscore not found; scripts/setup installs Debian's ros-core): run on the simulator instead"
+                );
+                None
+            }
+        } else {
+            None
+        };
+        let outcome = run_demo(config, &opts, |p, e| {
             eprintln!("{task}: participant page {p}, experimenter page {e}");
         })
         .await
@@ -331,6 +403,22 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
         assert_report_sections(&md);
         for stage in ["| what |", "| confirm |"] {
             assert!(md.contains(stage), "no decoding row {stage}");
+        }
+        if let Some((robot, sim)) = lab {
+            assert!(
+                md.contains(&format!("Robot: Franka over ROS 1 at {}", robot.master_uri)),
+                "the report names the ROS robot"
+            );
+            drop(robot);
+            // The goal holds on the robot itself, not only on the session's twin.
+            let world = tasks_check::snapshot(&*sim.lock().unwrap(), spec.scene.table);
+            let report = goals::evaluate(&spec.problem, &world).unwrap();
+            assert!(report.satisfied, "the lab's robot: {:?}", report.atoms);
+        } else if task == "TrashDisposal" {
+            assert!(
+                md.contains("Robot: simulated Tiago"),
+                "the report names the robot"
+            );
         }
 
         let xdf = read_xdf(outcome.recording.as_ref().unwrap()).unwrap();

@@ -1003,6 +1003,42 @@ mod tests {
     }
 
     #[test]
+    fn the_robot_section_takes_a_ros_robot_and_names_a_bad_key() {
+        assert_eq!(
+            Config::embedded().unwrap().robot.backend,
+            RobotBackendKind::Sim
+        );
+        let c = Config::load(
+            None,
+            env(&[
+                ("NOIR_ROBOT__BACKEND", "ros"),
+                ("NOIR_ROBOT__ROS__ROBOT", "tiago"),
+                ("NOIR_ROBOT__ROS__MASTER_URI", "http://franka-pc:11311"),
+            ]),
+        )
+        .unwrap();
+        assert_eq!(c.robot.backend, RobotBackendKind::Ros);
+        assert_eq!(c.robot.ros.robot, noir_robot::skills::RobotKind::Tiago);
+        assert_eq!(c.robot.ros.master_uri, "http://franka-pc:11311");
+        let line = Config::load(
+            None,
+            env(&[
+                ("NOIR_ROBOT__BACKEND", "ros"),
+                ("NOIR_ROBOT__ROS__TOPICS__STOP", "9stop"),
+            ]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(line.contains("`robot.ros.topics.stop`"), "{line}");
+        // Not read with the simulator: a lab may keep its robot's settings in the file.
+        assert!(Config::load(None, env(&[("NOIR_ROBOT__ROS__TOPICS__STOP", "9stop")])).is_ok());
+        let line = Config::load(None, env(&[("NOIR_ROBOT__BACKEND", "gazebo")]))
+            .unwrap_err()
+            .to_string();
+        assert!(line.contains("robot.backend"), "{line}");
+    }
+
+    #[test]
     fn bad_env_value_names_key_and_variable() {
         let e = Config::load(None, env(&[("NOIR_SERVER__PORT", "eighty")])).unwrap_err();
         let line = e.to_string();

@@ -88,6 +88,24 @@ enum Command {
     // A later --task or --report wins, so `scripts/run --task PourTea` overrides its default.
     #[command(args_override_self = true)]
     Demo(DemoArgs),
+    /// Stand in for a lab's robot: NOIR's reference ROS 1 controller node with the task's
+    /// simulator behind it, in real time, on the master of `[robot.ros]` (or, with --roscore,
+    /// a roscore of its own). Prints the master URI, then runs until SIGINT or SIGTERM.
+    ///
+    /// Then a session on it: `NOIR_ROBOT__BACKEND=ros NOIR_ROBOT__ROS__MASTER_URI=URI noir
+    /// demo --task NAME ...` (add NOIR_ROBOT__ROS__ROBOT=tiago for a Tiago task).
+    RobotSim {
+        /// The task whose scene the robot stands in, e.g. WipeSpill.
+        #[arg(long)]
+        task: String,
+        #[arg(long, default_value = "config/tasks")]
+        tasks_dir: PathBuf,
+        /// Start a roscore of its own on a free loopback port.
+        #[arg(long)]
+        roscore: bool,
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
     /// The paper's per-task table over sessions: reads each session.json `noir demo` or a
     /// dashboard session wrote (oldest first) and prints, per task, the sessions, how many
     /// solved it, the attempts until the first success, and the solved sessions' mean horizon,
@@ -496,6 +514,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Demo(args) => demo(&args),
+        Command::RobotSim {
+            task,
+            tasks_dir,
+            roscore,
+            config,
+        } => robot_sim(&task, &tasks_dir, roscore, &config),
         Command::Report { sessions, json } => {
             use noir_server::session::report;
             let mut metrics = Vec::with_capacity(sessions.len());
@@ -533,6 +557,43 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             rt.block_on(serve(config))
         }
     }
+}
+
+#[allow(clippy::print_stdout)]
+fn robot_sim(
+    task: &str,
+    tasks_dir: &std::path::Path,
+    own_roscore: bool,
+    config: &ConfigArgs,
+) -> anyhow::Result<()> {
+    use noir_server::session::stand_in;
+    let config = config.load()?;
+    init_tracing(&config.log.filter);
+    let task = noir_server::tasks::tasks_check::load_task(tasks_dir, task)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("noir-rt")
+        .build()
+        .context("cannot start the async runtime")?;
+    rt.block_on(async {
+        let stop = StopSignals::install()?;
+        let make = || stand_in::task_robot(&task);
+        let robot = stand_in::start(make, &config.robot.ros, own_roscore).await?;
+        println!(
+            "robot-sim: {} ({:?}) on ROS master {} as node {}",
+            task.name,
+            robot.robot,
+            robot.master_uri,
+            stand_in::NODE_NAME
+        );
+        println!(
+            "run a session on it: NOIR_ROBOT__BACKEND=ros NOIR_ROBOT__ROS__MASTER_URI={} noir demo --task {} --report DIR",
+            robot.master_uri, task.name
+        );
+        stop.wait().await;
+        drop(robot);
+        anyhow::Ok(())
+    })
 }
 
 #[allow(clippy::print_stdout)]

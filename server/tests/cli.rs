@@ -131,3 +131,77 @@ fn serve_prints_urls_and_stops_cleanly_on_sigterm() {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// `noir robot-sim --roscore`: a roscore of its own, the controller node registered on it with
+/// NOIR's topics, and both gone after SIGINT.
+#[test]
+fn robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint() {
+    if noir_ros::roscore::on_path("rostopic").is_none() {
+        eprintln!(
+            "SKIPPED: robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint, because rostopic is not on PATH (scripts/setup installs Debian's ros-core)"
+        );
+        return;
+    }
+    let mut child = noir()
+        .args(["robot-sim", "--task", "WipeSpill", "--roscore"])
+        .env("NOIR_LOG__FILTER", "warn")
+        .env("ROS_HOSTNAME", "127.0.0.1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let first = lines.next().unwrap().unwrap();
+    let uri = first
+        .split_once("on ROS master ")
+        .and_then(|(_, rest)| rest.split(' ').next())
+        .unwrap_or_else(|| panic!("no master in {first:?}"))
+        .to_owned();
+    assert!(
+        first.starts_with("robot-sim: WipeSpill (Franka)"),
+        "{first}"
+    );
+    let hint = lines.next().unwrap().unwrap();
+    assert!(
+        hint.contains(&format!("NOIR_ROBOT__ROS__MASTER_URI={uri}")),
+        "{hint}"
+    );
+    let home = std::env::temp_dir().join(format!("noir-cli-ros-{}", std::process::id()));
+    let topics = Command::new("rostopic")
+        .arg("list")
+        .env("ROS_MASTER_URI", &uri)
+        .env("ROS_HOME", &home)
+        .output()
+        .unwrap();
+    let topics = String::from_utf8_lossy(&topics.stdout);
+    for t in [
+        "/noir/skill/command",
+        "/noir/skill/status",
+        "/noir/skill/stop",
+    ] {
+        assert!(topics.lines().any(|l| l == t), "{t} not in {topics}");
+    }
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(status.success(), "{status}");
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "robot-sim did not stop on SIGINT"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Its roscore went with it.
+    let port = uri.rsplit(':').next().unwrap();
+    assert!(
+        std::net::TcpStream::connect(format!("127.0.0.1:{port}")).is_err(),
+        "the master still listens"
+    );
+    let _ = std::fs::remove_dir_all(&home);
+}

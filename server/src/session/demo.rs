@@ -239,6 +239,8 @@ pub async fn run_demo(
     on_ready: impl FnOnce(&str, &str),
 ) -> Result<DemoOutcome, DemoError> {
     let task = tasks_check::load_task(&opts.tasks_dir, &opts.task)?;
+    // The lab's robot first: a wrong `[robot.ros]` is found before anything starts.
+    let robot = super::driver::connect_robot(&task, &config.robot).await?;
     config.eeg.source = "sim".into();
     if opts.participant == DemoParticipant::Replay {
         use_replay_sets(&mut config)?;
@@ -255,7 +257,7 @@ pub async fn run_demo(
     } else {
         None
     };
-    let result = session(&config, opts, task, &handle).await;
+    let result = session(&config, opts, task, robot, &handle).await;
     let recording = handle.live().recorder().path().map(Path::to_owned);
     // The recording closes (footers written) before the report says where it is.
     let _ = handle.shutdown().await;
@@ -276,6 +278,7 @@ async fn session(
     config: &Config,
     opts: &DemoOptions,
     task: tasks_check::Task,
+    robot: Option<noir_ros::RosBackend>,
     handle: &crate::ServerHandle,
 ) -> Result<(SessionLog, Option<String>), DemoError> {
     let hub = Arc::clone(handle.hub());
@@ -322,8 +325,7 @@ async fn session(
         models,
         Some(script),
     )?
-    .with_robot(&config.robot)
-    .await?
+    .with_robot(robot)?
     .with_journal(journal)?;
     let (log, result) = runner.run().await;
     Ok((log, result.err().map(|e| e.to_string())))

@@ -353,6 +353,72 @@ fn object_labels(objects: &[ObjectChoice]) -> Vec<String> {
         .collect()
 }
 
+/// `[robot.ros]` as `task` needs it: refused, naming the key, when the robot is not the task's
+/// or lacks a pose the task names; a Tiago without named poses is sent the task's own (the
+/// simulator's floor plan).
+pub fn ros_config_for(
+    task: &Task,
+    ros: &noir_ros::RosConfig,
+) -> Result<noir_ros::RosConfig, String> {
+    let wanted = match task.robot {
+        tasks_check::TaskRobot::Franka => RobotKind::Franka,
+        tasks_check::TaskRobot::Tiago => RobotKind::Tiago,
+    };
+    if ros.robot != wanted {
+        return Err(format!(
+            "the task is for the {wanted:?}, and robot.ros.robot is {:?}",
+            ros.robot
+        ));
+    }
+    let mut ros = ros.clone();
+    if wanted == RobotKind::Tiago && ros.named_poses.is_empty() {
+        ros.named_poses = task
+            .poses
+            .iter()
+            .map(|p| {
+                let pose = noir_ros::NamedPose {
+                    position_m: [p.x_m, p.y_m, 0.0],
+                    yaw_rad: p.yaw_rad,
+                };
+                (p.id.clone(), pose)
+            })
+            .collect();
+    }
+    let missing: Vec<&str> = task
+        .poses
+        .iter()
+        .map(|p| p.id.as_str())
+        .filter(|id| !ros.named_poses.contains_key(*id))
+        .collect();
+    if !missing.is_empty() {
+        return Err(format!(
+            "robot.ros.named_poses lacks the task's poses {missing:?}"
+        ));
+    }
+    Ok(ros)
+}
+
+/// The lab's robot for `task` when `[robot] backend = "ros"`, checked against the task and
+/// connected (before any calibration, so a wrong setting is found at once); `None` for the
+/// simulator.
+pub async fn connect_robot(
+    task: &Task,
+    config: &RobotSection,
+) -> Result<Option<RosBackend>, SessionFailure> {
+    if config.backend == RobotBackendKind::Sim {
+        return Ok(None);
+    }
+    let fail = |reason: String| SessionFailure::Task {
+        task: task.name.clone(),
+        reason,
+    };
+    let ros = ros_config_for(task, &config.ros).map_err(fail)?;
+    RosBackend::connect(ros)
+        .await
+        .map(Some)
+        .map_err(|e| fail(format!("robot.ros: {e}")))
+}
+
 /// `sponge.n.01_1` → `sponge`.
 fn short(id: &str) -> &str {
     id.split('.').next().unwrap_or(id)
@@ -459,54 +525,27 @@ impl Runner {
         })
     }
 
-    /// Run the skills on the robot `config` names. For `ros`: connect to the lab's robot and
-    /// make the task's simulator its twin (docs/robot-bridge.md); refused, naming the key, when
-    /// the robot is not the task's or lacks the task's named poses.
-    pub async fn with_robot(mut self, config: &RobotSection) -> Result<Self, SessionFailure> {
-        if config.backend == RobotBackendKind::Sim {
+    /// Run the skills on `robot` (from [`connect_robot`]; `None`: the simulator), the task's
+    /// simulator becoming its twin.
+    pub fn with_robot(mut self, robot: Option<RosBackend>) -> Result<Self, SessionFailure> {
+        let Some(backend) = robot else {
             return Ok(self);
-        }
-        let fail = |reason: String| SessionFailure::Task {
-            task: self.task.name.clone(),
-            reason,
         };
-        let ros = &config.ros;
-        let wanted = match self.task.robot {
-            tasks_check::TaskRobot::Franka => RobotKind::Franka,
-            tasks_check::TaskRobot::Tiago => RobotKind::Tiago,
-        };
-        if ros.robot != wanted {
-            return Err(fail(format!(
-                "the task is for the {wanted:?}, and robot.ros.robot is {:?}",
-                ros.robot
-            )));
-        }
-        let missing: Vec<&str> = self
-            .task
-            .poses
-            .iter()
-            .map(|p| p.id.as_str())
-            .filter(|id| !ros.named_poses.contains_key(*id))
-            .collect();
-        if !missing.is_empty() {
-            return Err(fail(format!(
-                "robot.ros.named_poses lacks the task's poses {missing:?}"
-            )));
-        }
-        let backend = RosBackend::connect(ros.clone())
-            .await
-            .map_err(|e| fail(format!("robot.ros: {e}")))?;
-        let twinned =
-            Twinned::new(backend, Arc::clone(&self.world)).map_err(|e| fail(e.to_string()))?;
-        let twinned = Arc::new(Mutex::new(twinned));
+        let ros = backend.config();
         let wire = match ros.transport {
             Transport::Ros1 => format!("ROS 1 at {}", ros.master_uri),
             Transport::Rosbridge => format!("rosbridge at {}", ros.rosbridge_url),
         };
         self.log.robot = format!(
-            "{wanted:?} over {wire} (namespace {}), the simulator as its twin",
-            ros.namespace
+            "{:?} over {wire} (namespace {}), the simulator as its twin",
+            ros.robot, ros.namespace
         );
+        let twinned =
+            Twinned::new(backend, Arc::clone(&self.world)).map_err(|e| SessionFailure::Task {
+                task: self.task.name.clone(),
+                reason: e.to_string(),
+            })?;
+        let twinned = Arc::new(Mutex::new(twinned));
         self.info(format!("session: robot: {}", self.log.robot));
         self.robot = Arc::clone(&twinned) as Arc<Mutex<dyn RobotBackend + Send>>;
         self.ros = Some(twinned);

@@ -168,6 +168,11 @@ impl SessionManager {
     async fn run(self: Arc<Self>, task: tasks_check::Task, inputs: mpsc::UnboundedReceiver<Input>) {
         // A simulated or replay participant follows a live intent; a person decides.
         let simulated = self.live.sim_intent().is_some();
+        // The lab's robot first: a wrong `[robot.ros]` ends the session before calibrating.
+        let robot = match super::driver::connect_robot(&task, &self.config.robot).await {
+            Ok(r) => r,
+            Err(e) => return self.ended(&e.to_string()),
+        };
         let participant = &self.config.session.participant;
         let cfg = &self.config.session;
         let warn = |text: String| self.hub.log(LogLevel::Warn, text);
@@ -200,7 +205,7 @@ impl SessionManager {
             ..Script::new(task.solution.clone())
         });
         let name = task.name.clone();
-        let built = match Runner::new(
+        let runner = match Runner::new(
             Arc::clone(&self.hub),
             Arc::clone(&self.stimulus),
             Arc::clone(&self.live),
@@ -209,12 +214,9 @@ impl SessionManager {
             task,
             models,
             script,
-        ) {
-            Ok(r) => r.with_robot(&self.config.robot).await,
-            Err(e) => Err(e),
-        };
-        let runner = match built
-            .and_then(|r| r.with_journal(journal::path_for(&self.recording_dir(), &name)))
+        )
+        .and_then(|r| r.with_robot(robot))
+        .and_then(|r| r.with_journal(journal::path_for(&self.recording_dir(), &name)))
         {
             Ok(r) => r.with_inputs(inputs),
             Err(e) => return self.ended(&e.to_string()),

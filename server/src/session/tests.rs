@@ -612,3 +612,44 @@ fn trca_calibrates_on_the_simulated_participants_phase_locked_flicker() {
         model.cv_accuracy_etrca
     );
 }
+
+#[test]
+fn a_ros_robot_is_checked_against_the_task() {
+    use noir_robot::skills::RobotKind;
+    use noir_ros::{NamedPose, RosConfig};
+    let franka = RosConfig::default();
+    assert!(super::driver::ros_config_for(&task("WipeSpill"), &franka).is_ok());
+    let tiago_task = task("TrashDisposal");
+    let err = super::driver::ros_config_for(&tiago_task, &franka).unwrap_err();
+    assert_eq!(
+        err,
+        "the task is for the Tiago, and robot.ros.robot is Franka"
+    );
+    // A Tiago without named poses is sent the task's own.
+    let tiago = RosConfig {
+        robot: RobotKind::Tiago,
+        ..RosConfig::default()
+    };
+    let filled = super::driver::ros_config_for(&tiago_task, &tiago).unwrap();
+    assert!(!tiago_task.poses.is_empty());
+    for p in &tiago_task.poses {
+        let named = filled.named_poses[&p.id];
+        assert_eq!(named.position_m, [p.x_m, p.y_m, 0.0]);
+        assert_eq!(named.yaw_rad, p.yaw_rad);
+    }
+    // A lab's poses must name every pose the task drives to.
+    let mut partial = tiago.clone();
+    partial.named_poses.insert(
+        tiago_task.poses[0].id.clone(),
+        NamedPose {
+            position_m: [1.0, 2.0, 0.0],
+            yaw_rad: 0.5,
+        },
+    );
+    let err = super::driver::ros_config_for(&tiago_task, &partial).unwrap_err();
+    assert!(
+        err.starts_with("robot.ros.named_poses lacks the task's poses")
+            && err.contains(&tiago_task.poses[1].id),
+        "{err}"
+    );
+}

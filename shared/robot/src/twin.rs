@@ -163,13 +163,15 @@ impl<R: RobotBackend> RobotBackend for Twinned<R> {
         let twin_held = world.state().held_object;
         drop(world);
         match (&status, &mirrored) {
-            (SkillStatus::Done { skill, held_object }, SkillStatus::Done { .. }) => {
-                if held_object.is_some() && *held_object != twin_held {
-                    self.diverged(format!(
-                        "after {skill:?} the robot holds {held_object:?}, the twin {twin_held:?}"
-                    ));
-                }
+            (SkillStatus::Done { skill, held_object }, SkillStatus::Done { .. })
+                if held_object.is_some() && *held_object != twin_held =>
+            {
+                self.diverged(format!(
+                    "after {skill:?} the robot holds {held_object:?}, the twin {twin_held:?}"
+                ));
             }
+            // A robot that does not say what it holds agrees with its twin.
+            (SkillStatus::Done { .. }, SkillStatus::Done { .. }) => {}
             (SkillStatus::Done { skill, .. }, other) => self.diverged(format!(
                 "the robot finished {skill:?}; the twin did not ({other:?})"
             )),

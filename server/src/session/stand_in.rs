@@ -1,0 +1,104 @@
+//! A stand-in for a lab's robot on ROS 1: NOIR's reference controller node
+//! (`noir_ros::controller`) with the task's simulator behind it, paced to real time, on the
+//! master of `[robot.ros]` or on a roscore of its own. `noir robot-sim` runs it, so that the
+//! ROS path of a session (`[robot] backend = "ros"`) can be tried, and is tested, without a
+//! robot.
+
+use std::time::{Duration, Instant};
+
+use noir_robot::backend::RobotBackend;
+use noir_robot::skills::RobotKind;
+use noir_robot::tiago::TiagoConfig;
+use noir_robot::{FrankaSim, TiagoSim};
+use noir_ros::controller::{ControllerHandle, Pacing, spawn_controller};
+use noir_ros::roscore::Roscore;
+use noir_ros::{RosConfig, RosError};
+
+use crate::tasks::tasks_check::{Task, TaskRobot};
+
+/// The controller node's name.
+pub const NODE_NAME: &str = "/noir_robot_sim";
+
+/// A running stand-in; dropping it stops the node (and its roscore, if it started one).
+#[derive(Debug)]
+pub struct StandIn {
+    /// The master the node is registered with.
+    pub master_uri: String,
+    /// The robot it plays.
+    pub robot: RobotKind,
+    _controller: ControllerHandle,
+    // Dropped after the node.
+    _roscore: Option<Roscore>,
+}
+
+/// Why the stand-in did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StandInError {
+    #[error("task {task}: {reason}")]
+    Scene { task: String, reason: String },
+    #[error(transparent)]
+    Ros(#[from] RosError),
+}
+
+/// `task`'s robot as the simulator builds it for a session.
+pub fn task_robot(task: &Task) -> Result<Box<dyn RobotBackend + Send>, StandInError> {
+    let fail = |e: noir_robot::LoadError| StandInError::Scene {
+        task: task.name.clone(),
+        reason: e.to_string(),
+    };
+    Ok(match task.robot {
+        TaskRobot::Franka => Box::new(FrankaSim::new(&task.scene).map_err(fail)?),
+        TaskRobot::Tiago => {
+            let cfg = TiagoConfig {
+                poses: task.poses.clone(),
+                start: task.start,
+                ..TiagoConfig::default()
+            };
+            Box::new(TiagoSim::new(&task.scene, cfg).map_err(fail)?)
+        }
+    })
+}
+
+/// Starts the controller node for the robot `make` builds (see [`task_robot`]) with `ros`'s
+/// topics, on `ros`'s master or, with `own_roscore`, on a roscore started here. The master may
+/// still be coming up: the node is retried (with a fresh robot) for up to 20 s.
+pub async fn start(
+    mut make: impl FnMut() -> Result<Box<dyn RobotBackend + Send>, StandInError>,
+    ros: &RosConfig,
+    own_roscore: bool,
+) -> Result<StandIn, StandInError> {
+    let roscore = if own_roscore {
+        Some(Roscore::start(Duration::from_secs(20))?)
+    } else {
+        None
+    };
+    let mut ros = ros.clone();
+    if let Some(core) = &roscore {
+        core.master_uri().clone_into(&mut ros.master_uri);
+    }
+    let kind = make()?.robot();
+    ros.robot = kind;
+    // 50 ms of robot time, then 50 ms of sleep: about real time, as a robot moves.
+    let pacing = Pacing {
+        step_s: 0.05,
+        sleep: Duration::from_millis(50),
+    };
+    let t0 = Instant::now();
+    let controller = loop {
+        match spawn_controller(make()?, &ros, NODE_NAME, pacing).await {
+            Ok(c) => break c,
+            Err(e) => {
+                if t0.elapsed() > Duration::from_secs(20) {
+                    return Err(e.into());
+                }
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    };
+    Ok(StandIn {
+        master_uri: ros.master_uri,
+        robot: kind,
+        _controller: controller,
+        _roscore: roscore,
+    })
+}
