@@ -577,7 +577,7 @@ fn robot_sim(
         .context("cannot start the async runtime")?;
     rt.block_on(async {
         let stop = StopSignals::install()?;
-        let make = || stand_in::task_robot(&task);
+        let make = || Ok(noir_server::tasks::tasks_check::simulator(&task)?);
         let robot = stand_in::start(make, &config.robot.ros, own_roscore).await?;
         println!(
             "robot-sim: {} ({:?}) on ROS master {} as node {}",

@@ -118,15 +118,20 @@ fn serve_prints_urls_and_stops_cleanly_on_sigterm() {
         .args(["-TERM", &child.id().to_string()])
         .status()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(10);
+    exits_cleanly(&mut child, Duration::from_secs(10), "SIGTERM");
+}
+
+/// The child ends with success within `timeout` of `signal`.
+fn exits_cleanly(child: &mut std::process::Child, timeout: Duration, signal: &str) {
+    let deadline = Instant::now() + timeout;
     loop {
         if let Some(status) = child.try_wait().unwrap() {
             assert!(status.success(), "{status}");
-            break;
+            return;
         }
         assert!(
             Instant::now() < deadline,
-            "noir did not stop within 10 s of SIGTERM"
+            "noir did not stop within {timeout:?} of {signal}"
         );
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -185,18 +190,7 @@ fn robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint() {
         .args(["-INT", &child.id().to_string()])
         .status()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(15);
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            assert!(status.success(), "{status}");
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "robot-sim did not stop on SIGINT"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    exits_cleanly(&mut child, Duration::from_secs(15), "SIGINT");
     // Its roscore went with it.
     let port = uri.rsplit(':').next().unwrap();
     assert!(

@@ -8,13 +8,11 @@ use std::time::{Duration, Instant};
 
 use noir_robot::backend::RobotBackend;
 use noir_robot::skills::RobotKind;
-use noir_robot::tiago::TiagoConfig;
-use noir_robot::{FrankaSim, TiagoSim};
 use noir_ros::controller::{ControllerHandle, Pacing, spawn_controller};
 use noir_ros::roscore::Roscore;
 use noir_ros::{RosConfig, RosError};
 
-use crate::tasks::tasks_check::{Task, TaskRobot};
+use crate::tasks::tasks_check::TaskError;
 
 /// The controller node's name.
 pub const NODE_NAME: &str = "/noir_robot_sim";
@@ -34,32 +32,13 @@ pub struct StandIn {
 /// Why the stand-in did not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StandInError {
-    #[error("task {task}: {reason}")]
-    Scene { task: String, reason: String },
+    #[error(transparent)]
+    Task(#[from] TaskError),
     #[error(transparent)]
     Ros(#[from] RosError),
 }
 
-/// `task`'s robot as the simulator builds it for a session.
-pub fn task_robot(task: &Task) -> Result<Box<dyn RobotBackend + Send>, StandInError> {
-    let fail = |e: noir_robot::LoadError| StandInError::Scene {
-        task: task.name.clone(),
-        reason: e.to_string(),
-    };
-    Ok(match task.robot {
-        TaskRobot::Franka => Box::new(FrankaSim::new(&task.scene).map_err(fail)?),
-        TaskRobot::Tiago => {
-            let cfg = TiagoConfig {
-                poses: task.poses.clone(),
-                start: task.start,
-                ..TiagoConfig::default()
-            };
-            Box::new(TiagoSim::new(&task.scene, cfg).map_err(fail)?)
-        }
-    })
-}
-
-/// Starts the controller node for the robot `make` builds (see [`task_robot`]) with `ros`'s
+/// Starts the controller node for the robot `make` builds (`tasks_check::simulator`) with `ros`'s
 /// topics, on `ros`'s master or, with `own_roscore`, on a roscore started here. The master may
 /// still be coming up: the node is retried (with a fresh robot) for up to 20 s.
 pub async fn start(

@@ -266,15 +266,14 @@ pub fn snapshot(robot: &dyn RobotBackend, table: TableSpec) -> WorldSnapshot {
     }
 }
 
-/// Runs `solution` (the task's own, or another to show it fails) on a fresh scene and
-/// evaluates the goal. A refused step is an error; a step that does not finish ends the run
-/// and the goal is evaluated as it stands.
-pub fn run_task(task: &Task, solution: &[SkillCommand]) -> Result<TaskResult, TaskError> {
+/// The task's robot on its scene, as the simulator builds it: the Franka's physics or the
+/// kinematic Tiago at its start pose.
+pub fn simulator(task: &Task) -> Result<Box<dyn RobotBackend + Send>, TaskError> {
     let scene_error = |e: noir_robot::LoadError| TaskError::Scene {
         file: task.name.clone(),
         message: e.to_string(),
     };
-    let mut robot: Box<dyn RobotBackend> = match task.robot {
+    Ok(match task.robot {
         TaskRobot::Franka => Box::new(FrankaSim::new(&task.scene).map_err(scene_error)?),
         TaskRobot::Tiago => {
             let cfg = TiagoConfig {
@@ -284,7 +283,14 @@ pub fn run_task(task: &Task, solution: &[SkillCommand]) -> Result<TaskResult, Ta
             };
             Box::new(TiagoSim::new(&task.scene, cfg).map_err(scene_error)?)
         }
-    };
+    })
+}
+
+/// Runs `solution` (the task's own, or another to show it fails) on a fresh scene and
+/// evaluates the goal. A refused step is an error; a step that does not finish ends the run
+/// and the goal is evaluated as it stands.
+pub fn run_task(task: &Task, solution: &[SkillCommand]) -> Result<TaskResult, TaskError> {
+    let mut robot = simulator(task)?;
     let mut steps = 0;
     for (i, command) in solution.iter().enumerate() {
         let status = robot
