@@ -36,7 +36,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::LearnError;
 
@@ -165,7 +165,7 @@ impl EncoderConfig {
 }
 
 /// `[learn.retrieval]`: the MLP's sizes and its triplet training.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RetrievalConfig {
     /// Hidden layer widths, each followed by a ReLU.

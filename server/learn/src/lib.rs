@@ -10,6 +10,7 @@
 //!   so that observations with the same (object, skill) label embed close together, and a memory
 //!   of the training set's embeddings; [`RetrievalModel::suggest`] proposes the nearest
 //!   neighbour's label with a distance-based confidence.
+//! - [`store`]: a trained model saved to and loaded from a folder (JSON header + safetensors).
 //!
 //! Configuration is the `[learn]` table ([`LearnConfig`]): `[learn.encoder]` and
 //! `[learn.retrieval]`. Every failure is a [`LearnError`] naming the file or the key.
@@ -18,6 +19,7 @@ pub mod adam;
 pub mod config;
 pub mod encoder;
 pub mod retrieval;
+pub mod store;
 
 use std::path::PathBuf;
 
@@ -57,6 +59,8 @@ pub enum LearnError {
         got: usize,
         expected: usize,
     },
+    #[error("retrieval model file {path}: {problem}")]
+    ModelFile { path: PathBuf, problem: String },
     #[error("the retrieval model failed while {during}: {source}")]
     Tensor {
         during: &'static str,

@@ -27,6 +27,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::optim::{Optimizer, ParamsAdamW};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
+use serde::{Deserialize, Serialize};
 
 use crate::adam::FusedAdamW;
 use crate::{LearnError, RetrievalConfig};
@@ -36,7 +37,7 @@ use crate::{LearnError, RetrievalConfig};
 const DISTANCE_EPS: f32 = 1e-6;
 
 /// What the person chose for an observation.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct Label {
     /// The object (e.g. "pot").
     pub object: String,
@@ -86,8 +87,8 @@ pub struct TrainReport {
 /// forward product nor the weight gradient needs a transposed operand (a transposed weight made
 /// candle's backward pass 2.5 times slower).
 #[derive(Debug)]
-struct Mlp {
-    layers: Vec<(Var, Var)>,
+pub(crate) struct Mlp {
+    pub(crate) layers: Vec<(Var, Var)>,
 }
 
 impl Mlp {
@@ -143,14 +144,15 @@ fn below(rng: &mut ChaCha8Rng, n: usize) -> usize {
 /// The trained MLP and its memory of the training set.
 #[derive(Debug)]
 pub struct RetrievalModel {
-    config: RetrievalConfig,
-    feature_dim: usize,
-    mlp: Mlp,
-    labels: Vec<Label>,
+    pub(crate) config: RetrievalConfig,
+    pub(crate) feature_dim: usize,
+    pub(crate) mlp: Mlp,
+    /// Sorted.
+    pub(crate) labels: Vec<Label>,
     /// Row-major `(memory_labels.len(), config.output)`.
-    memory: Vec<f32>,
+    pub(crate) memory: Vec<f32>,
     /// Index into `labels` of each memory row.
-    memory_labels: Vec<usize>,
+    pub(crate) memory_labels: Vec<usize>,
 }
 
 impl RetrievalModel {
