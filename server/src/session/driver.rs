@@ -221,8 +221,8 @@ pub struct Runner {
     models: Models,
     script: Option<Script>,
     session: Session,
-    /// Scene index of each of the session's current objects.
-    offered: Vec<u32>,
+    /// The scene's selectable objects: id and scene index (the loop offers a page at a time).
+    offered: Vec<(String, u32)>,
     looked_wrong: bool,
     clenched_once: bool,
     failures: u32,
@@ -467,6 +467,8 @@ impl Runner {
             };
         let session = Session::new(LoopConfig {
             max_alternatives: cfg.max_alternatives,
+            // One object per flicker frequency; more are offered page by page.
+            targets: cfg.freqs_hz.len(),
         })
         .map_err(|e| fail(e.to_string()))?;
         let summary = ModelSummary::of(&models).with_ssvep(&models, cfg.ssvep_method);
@@ -783,7 +785,7 @@ impl Runner {
     }
 
     /// Capture the camera, make it the participant's scene, and offer its objects that some
-    /// skill applies to (at most one per flicker frequency).
+    /// skill applies to (the loop pages through them, one per flicker frequency at a time).
     fn refresh_scene(&mut self) -> Result<Vec<ObjectChoice>, SessionFailure> {
         let fail = |reason: String| SessionFailure::Task {
             task: self.task.name.clone(),
@@ -800,11 +802,8 @@ impl Runner {
         self.offered.clear();
         let mut objects = Vec::new();
         for (i, o) in info.objects.iter().enumerate() {
-            if objects.len() == self.cfg.freqs_hz.len() {
-                break;
-            }
             if !catalog.skills_for(&o.object_id).is_empty() {
-                self.offered.push(i as u32);
+                self.offered.push((o.object_id.clone(), i as u32));
                 objects.push(ObjectChoice {
                     object_id: o.object_id.clone(),
                     label: o.label.clone(),
@@ -955,9 +954,41 @@ impl Runner {
         tokio::time::sleep(Duration::from_micros(wait)).await;
     }
 
+    /// Scene indices of `objects` (the page offered), in their order.
+    fn scene_indices(&self, objects: &[ObjectChoice]) -> Result<Vec<u32>, SessionFailure> {
+        objects
+            .iter()
+            .map(|o| {
+                self.offered
+                    .iter()
+                    .find(|(id, _)| *id == o.object_id)
+                    .map(|&(_, i)| i)
+                    .ok_or_else(|| SessionFailure::Task {
+                        task: self.task.name.clone(),
+                        reason: format!("{} is not in the scene", o.object_id),
+                    })
+            })
+            .collect()
+    }
+
     async fn decode_object(&mut self, objects: &[ObjectChoice]) -> Result<Event, SessionFailure> {
-        let n = objects.len().min(self.offered.len());
+        let mut indices = self.scene_indices(objects)?;
+        indices.truncate(self.cfg.freqs_hz.len());
+        let n = indices.len();
         let freqs: Vec<f64> = self.cfg.freqs_hz[..n].to_vec();
+        let (page, n_pages) = self.session.object_page();
+        if n_pages > 1 {
+            self.info(format!(
+                "session what: page {} of {n_pages} of the {} objects: {}",
+                page + 1,
+                self.offered.len(),
+                objects
+                    .iter()
+                    .map(|o| short(&o.object_id))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+        }
         let want = self.want();
         let intended = want
             .as_ref()
@@ -982,7 +1013,7 @@ impl Runner {
             None => intended,
         };
         if let Some(k) = look_at {
-            if let Some(&scene_index) = self.offered.get(k) {
+            if let Some(&scene_index) = indices.get(k) {
                 self.set_intent(participant::looking_at(scene_index));
             }
         }
@@ -997,7 +1028,7 @@ impl Runner {
         self.detail(format!("Flicker: {}", plan.join(", ")), Some(ends));
         let flicker = self.stimulus.start_flicker(
             WHO,
-            Some(self.offered[..n].to_vec()),
+            Some(indices),
             freqs,
             self.cfg.flicker_mode,
             self.cfg.ssvep_window_s,

@@ -80,7 +80,8 @@ pub enum Stage {
 /// Something that happened, at server time `t_us`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
-    /// Begin (or begin again) with the scene's objects.
+    /// Begin (or begin again) with the scene's selectable objects (offered a page of
+    /// [`LoopConfig::targets`] at a time).
     Start {
         objects: Vec<ObjectChoice>,
     },
@@ -110,7 +111,8 @@ pub enum Event {
     SkillFinished {
         outcome: SkillOutcome,
     },
-    /// Whether the task's goal holds now; `objects` are the scene's objects for the next round.
+    /// Whether the task's goal holds now; `objects` are the scene's selectable objects for the
+    /// next round (from their first page).
     GoalChecked {
         satisfied: bool,
         objects: Vec<ObjectChoice>,
@@ -143,7 +145,8 @@ pub enum SkillOutcome {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "command", rename_all = "snake_case")]
 pub enum Command {
-    /// Flicker the objects and decode which one the participant attends.
+    /// Flicker the objects (a page of the scene's) and decode which one the participant
+    /// attends.
     DecodeObject { objects: Vec<ObjectChoice> },
     /// Show the skills on the MI options screen and decode the chosen one.
     DecodeSkill {
@@ -218,6 +221,8 @@ pub enum RecordKind {
 pub enum SessionError {
     #[error("max_alternatives must be at least 1")]
     NoAlternatives,
+    #[error("targets must be at least 1")]
+    NoTargets,
 }
 
 /// Settings of the loop.
@@ -225,12 +230,17 @@ pub enum SessionError {
 pub struct LoopConfig {
     /// After a rejection, how many next-ranked candidates are proposed before decoding again.
     pub max_alternatives: usize,
+    /// Most objects offered at once (one per flicker frequency). A scene with more is offered
+    /// in pages of this many: a round whose every proposal was rejected moves on to the next
+    /// page (after the last, the first again).
+    pub targets: usize,
 }
 
 impl Default for LoopConfig {
     fn default() -> Self {
         Self {
             max_alternatives: 2,
+            targets: 4,
         }
     }
 }
@@ -255,6 +265,10 @@ pub struct Session {
     config: LoopConfig,
     stage: Stage,
     before_pause: Stage,
+    /// The scene's selectable objects, all pages.
+    scene_objects: Vec<ObjectChoice>,
+    /// The page offered now, and its objects (what decisions index).
+    page: usize,
     objects: Vec<ObjectChoice>,
     object: Option<usize>,
     skills: Vec<SkillChoice>,
@@ -275,10 +289,15 @@ impl Session {
         if config.max_alternatives == 0 {
             return Err(SessionError::NoAlternatives);
         }
+        if config.targets == 0 {
+            return Err(SessionError::NoTargets);
+        }
         Ok(Session {
             config,
             stage: Stage::Idle,
             before_pause: Stage::Idle,
+            scene_objects: Vec::new(),
+            page: 0,
             objects: Vec::new(),
             object: None,
             skills: Vec::new(),
@@ -298,6 +317,18 @@ impl Session {
     /// Skills executed so far (the paper's task horizon).
     pub fn n_skills_run(&self) -> u32 {
         self.n_skills_run
+    }
+
+    /// The page of the scene's objects offered now and how many there are (from 0).
+    pub fn object_page(&self) -> (usize, usize) {
+        (self.page, self.n_pages())
+    }
+
+    fn n_pages(&self) -> usize {
+        self.scene_objects
+            .len()
+            .div_ceil(self.config.targets)
+            .max(1)
     }
 
     /// Records since the last call.
@@ -334,7 +365,8 @@ impl Session {
                 Vec::new()
             }
             (_, Event::Start { objects }) => {
-                self.objects = objects;
+                self.scene_objects = objects;
+                self.page = 0;
                 self.begin_what(t_us)
             }
             (Stage::What, Event::ObjectsRanked { ranked }) => {
@@ -392,7 +424,8 @@ impl Session {
                     self.enter(t_us, Stage::Done);
                     vec![Command::Finished]
                 } else {
-                    self.objects = objects;
+                    self.scene_objects = objects;
+                    self.page = 0;
                     self.begin_what(t_us)
                 }
             }
@@ -410,6 +443,10 @@ impl Session {
         self.param_values.clear();
         self.decision = None;
         self.pending_value = None;
+        self.page %= self.n_pages();
+        let first = (self.page * self.config.targets).min(self.scene_objects.len());
+        let last = (first + self.config.targets).min(self.scene_objects.len());
+        self.objects = self.scene_objects[first..last].to_vec();
         self.enter(t_us, Stage::What);
         vec![Command::DecodeObject {
             objects: self.objects.clone(),
@@ -538,6 +575,11 @@ impl Session {
             // The next-ranked candidate, up to max_alternatives; then decode again.
             if at + 1 < self.config.max_alternatives.min(ranked.len()) {
                 return self.propose(t_us, decision, ranked, at + 1, false);
+            }
+            if decision == Decision::Object {
+                // None of this page's candidates: the next page (the wanted object may be
+                // there).
+                self.page += 1;
             }
             return self.redecide(t_us, &decision);
         }

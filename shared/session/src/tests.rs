@@ -338,6 +338,120 @@ fn the_experimenter_can_override_pause_and_stop() {
 }
 
 #[test]
+fn a_scene_with_more_objects_than_targets_is_offered_page_by_page() {
+    let mut s = Session::new(LoopConfig {
+        max_alternatives: 2,
+        targets: 2,
+    })
+    .unwrap();
+    let ids = |c: &[Command]| match c {
+        [Command::DecodeObject { objects }] => objects
+            .iter()
+            .map(|o| o.object_id.clone())
+            .collect::<Vec<_>>(),
+        other => panic!("{other:?}"),
+    };
+    // Five objects, two frequencies: pages (table, bowl), (cup, mug), (sponge).
+    let scene: Vec<ObjectChoice> = ["table", "bowl", "cup", "mug", "sponge"]
+        .iter()
+        .map(|id| ObjectChoice {
+            object_id: (*id).into(),
+            label: (*id).into(),
+        })
+        .collect();
+    let c = run(
+        &mut s,
+        0,
+        Event::Start {
+            objects: scene.clone(),
+        },
+    );
+    assert_eq!(ids(&c), ["table", "bowl"]);
+    assert_eq!(s.object_page(), (0, 3));
+    // A decoder failure decodes the same page again.
+    let c = run(&mut s, 1, Event::ObjectsRanked { ranked: Vec::new() });
+    assert_eq!(ids(&c), ["table", "bowl"]);
+    // Both rejected: the next page, indexed from its own first object.
+    run(&mut s, 2, Event::ObjectsRanked { ranked: vec![1, 0] });
+    let reject = |s: &mut Session, t| run(s, t, Event::Confirmation { clenched: true });
+    reject(&mut s, 3);
+    let c = reject(&mut s, 4);
+    assert_eq!(ids(&c), ["cup", "mug"]);
+    assert_eq!(s.object_page(), (1, 3));
+    // One rejection of a one-candidate ranking also ends the round.
+    run(&mut s, 5, Event::ObjectsRanked { ranked: vec![0] });
+    let c = reject(&mut s, 6);
+    assert_eq!(ids(&c), ["sponge"], "the last page holds the rest");
+    run(&mut s, 7, Event::ObjectsRanked { ranked: vec![0] });
+    let c = reject(&mut s, 8);
+    assert_eq!(ids(&c), ["table", "bowl"], "after the last page, the first");
+    // On page 2 the mug (index 1 there) is proposed and taken.
+    run(&mut s, 9, Event::ObjectsRanked { ranked: vec![0, 1] });
+    reject(&mut s, 10);
+    reject(&mut s, 11);
+    let c = run(&mut s, 12, Event::ObjectsRanked { ranked: vec![1] });
+    assert_eq!(
+        c,
+        [Command::Confirm {
+            proposal: Proposal::Object {
+                object_id: "mug".into()
+            }
+        }]
+    );
+    let c = accept(&mut s, 13);
+    assert!(
+        matches!(&c[..], [Command::DecodeSkill { object_id, .. }] if object_id == "mug"),
+        "{c:?}"
+    );
+    // A new round after the goal check starts from the first page.
+    run(&mut s, 14, Event::Stop);
+    let mut s = Session::new(LoopConfig {
+        max_alternatives: 1,
+        targets: 2,
+    })
+    .unwrap();
+    run(
+        &mut s,
+        0,
+        Event::Start {
+            objects: scene.clone(),
+        },
+    );
+    run(&mut s, 1, Event::ObjectsRanked { ranked: vec![0] });
+    reject(&mut s, 2);
+    assert_eq!(s.object_page(), (1, 3));
+    run(&mut s, 3, Event::ObjectsRanked { ranked: vec![1] });
+    accept(&mut s, 4);
+    run(&mut s, 5, Event::SkillsRanked { ranked: vec![1] });
+    accept(&mut s, 6);
+    run(
+        &mut s,
+        7,
+        Event::PositionChosen {
+            position: [0.3, 0.0, 0.2],
+        },
+    );
+    accept(&mut s, 8);
+    run(
+        &mut s,
+        9,
+        Event::SkillFinished {
+            outcome: SkillOutcome::Completed,
+        },
+    );
+    let c = run(
+        &mut s,
+        10,
+        Event::GoalChecked {
+            satisfied: false,
+            objects: scene,
+        },
+    );
+    assert_eq!(ids(&c), ["table", "bowl"]);
+    assert_eq!(s.object_page(), (0, 3));
+}
+
+#[test]
 fn events_out_of_stage_are_recorded_as_ignored() {
     let mut s = session();
     assert!(run(&mut s, 0, Event::SkillsRanked { ranked: vec![0] }).is_empty());
@@ -345,9 +459,18 @@ fn events_out_of_stage_are_recorded_as_ignored() {
     assert!(matches!(&records[0].what, RecordKind::Ignored { event } if event == "SkillsRanked"));
     assert!(
         Session::new(LoopConfig {
-            max_alternatives: 0
+            max_alternatives: 0,
+            ..LoopConfig::default()
         })
         .is_err()
+    );
+    assert_eq!(
+        Session::new(LoopConfig {
+            targets: 0,
+            ..LoopConfig::default()
+        })
+        .unwrap_err(),
+        SessionError::NoTargets
     );
 }
 
