@@ -243,6 +243,35 @@ impl RetrievalModel {
         Ok((model, report))
     }
 
+    /// Add one observation to the memory without retraining (e.g. a choice the person just
+    /// confirmed): later queries near it are answered with `label`, which may be new. The MLP is
+    /// unchanged, so a new label is only as well separated as the frozen embedding makes it.
+    pub fn remember(&mut self, features: &[f32], label: Label) -> Result<(), LearnError> {
+        self.check_features(features, "the remembered observation")?;
+        let embedding = self.embed_rows(&[features])?;
+        let index = match self.labels.binary_search(&label) {
+            Ok(i) => i,
+            Err(i) => {
+                // Keep `labels` sorted: the rows of labels after the new one move up by one.
+                self.labels.insert(i, label);
+                for l in &mut self.memory_labels {
+                    if *l >= i {
+                        *l += 1;
+                    }
+                }
+                i
+            }
+        };
+        self.memory.extend_from_slice(&embedding);
+        self.memory_labels.push(index);
+        Ok(())
+    }
+
+    /// How many observations the memory holds.
+    pub fn memory_len(&self) -> usize {
+        self.memory_labels.len()
+    }
+
     /// The features' length the model takes.
     pub fn feature_dim(&self) -> usize {
         self.feature_dim
@@ -537,6 +566,32 @@ mod tests {
         assert_ne!(ra.epoch_loss, rc.epoch_loss);
         assert_ne!(a.memory, c.memory);
         assert_eq!(a.embed(&[&train[0].features]).unwrap()[0].len(), 16);
+    }
+
+    #[test]
+    fn remembered_observations_answer_later_queries() {
+        let centres = centres(8, 3, 6);
+        let train = clusters(&centres[..2], 6, 0.1, 7);
+        let (mut model, _) = RetrievalModel::train(&small(), &train).unwrap();
+        assert_eq!(model.memory_len(), 12);
+        let far: Vec<f32> = centres[2].iter().map(|c| c * 4.0 + 3.0).collect();
+        let new = Label::new("aaa-first-when-sorted", "pour");
+        assert_ne!(model.suggest(&far).unwrap().label, new);
+        model.remember(&far, new.clone()).unwrap();
+        assert_eq!(model.memory_len(), 13);
+        let got = model.suggest(&far).unwrap();
+        assert_eq!((got.label, got.distance), (new.clone(), 0.0));
+        // The new label sorts first: the old rows still answer with their own labels.
+        assert_eq!(model.labels()[0], new);
+        for s in &train {
+            assert_eq!(model.suggest(&s.features).unwrap().label, s.label);
+        }
+        // A known label just adds a row.
+        model
+            .remember(&train[0].features, train[0].label.clone())
+            .unwrap();
+        assert_eq!((model.memory_len(), model.labels().len()), (14, 3));
+        assert!(model.remember(&[1.0], new).is_err());
     }
 
     #[test]
