@@ -713,6 +713,43 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
         "the override is not in the log"
     );
 
+    // An override while the MI screen of the how decision runs ends that screen at once: the
+    // session goes on with the experimenter's skill, nothing is decoded.
+    click(
+        &b,
+        ".overrides[data-stage=\"how\"] button.override[data-index=\"0\"]",
+    )
+    .await;
+    let clicked = Instant::now();
+    loop {
+        let stage = text_or_empty(&b, "#session-stage").await;
+        if stage != "how" {
+            eprintln!(
+                "after the how override, {:?} later: stage {stage}",
+                clicked.elapsed()
+            );
+            break;
+        }
+        assert!(
+            clicked.elapsed() < Duration::from_secs(2),
+            "the MI screen ran on after the override"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let screen_ended = count_log_lines("ended early: the experimenter decided");
+    assert_eq!(
+        int(&b, &screen_ended).await,
+        1,
+        "the MI screen was not ended"
+    );
+    let ranked = count_log_lines("session how: MI ranks");
+    assert_eq!(
+        int(&b, &ranked).await,
+        0,
+        "the how stage was decoded anyway"
+    );
+    assert_eq!(int(&b, &accepted).await, 2);
+
     click(&b, "#stop").await;
     b.wait_for(
         "the session's end in the log",

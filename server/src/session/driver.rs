@@ -848,11 +848,7 @@ impl Runner {
             );
             self.poll_inputs();
             if self.stop_requested {
-                let catalog = self.catalog();
-                let now = self.now();
-                let _ = self.session.handle(now, Event::Stop, catalog.as_ref());
-                self.flush_records();
-                return Err(SessionFailure::Stopped);
+                return Err(self.stop_now());
             }
             self.show_choice(&command);
             if deciding && self.missing().is_some() {
@@ -929,6 +925,15 @@ impl Runner {
             task: self.task.name.clone(),
             reason: format!("the loop stopped in stage {:?}", self.session.stage()),
         })
+    }
+
+    /// The experimenter's stop, recorded by the loop.
+    fn stop_now(&mut self) -> SessionFailure {
+        let catalog = self.catalog();
+        let now = self.now();
+        let _ = self.session.handle(now, Event::Stop, catalog.as_ref());
+        self.flush_records();
+        SessionFailure::Stopped
     }
 
     /// Put the options of the decision `command` makes (or the proposal it confirms) on the
@@ -1211,6 +1216,32 @@ impl Runner {
         }
     }
 
+    /// Wait for screen run `run_id` (a confirmation prompt, an MI screen) to end and give its
+    /// record, unless the experimenter decides meanwhile: then the run is ended at once (their
+    /// decision replaces what its window would tell) and `None` is returned.
+    async fn wait_unless_decided(&mut self, run_id: u64) -> Option<Option<RunRecord>> {
+        loop {
+            self.poll_inputs();
+            if self.override_pending.is_some() {
+                if let Err(why) = self
+                    .stimulus
+                    .end_sequence(run_id, "the experimenter decided")
+                {
+                    // It ended by itself meanwhile.
+                    tracing::debug!("session: screen run not ended early: {why}");
+                }
+                self.rest();
+                return None;
+            }
+            match self.stimulus.with_log(|l| l.run(run_id).cloned()) {
+                Some(r) if r.outcome == RunOutcome::Running => {
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+                other => return Some(other),
+            }
+        }
+    }
+
     fn end_flicker(&self, run_id: u64, reason: &str) {
         if let Err(why) = self.stimulus.end_flicker_early(run_id, reason) {
             self.hub.log(
@@ -1283,7 +1314,11 @@ impl Runner {
             self.sleep_until(w_start - 100_000).await;
             self.set_intent(participant::clenching(true));
         }
-        let record = self.stimulus.wait_run(run_id).await;
+        let Some(record) = self.wait_unless_decided(run_id).await else {
+            // The experimenter's accept (or reject) is the answer: no window to judge.
+            self.status.proposal = None;
+            return Ok(Event::Confirmation { clenched: true });
+        };
         self.rest();
         if !record.is_some_and(|r| matches!(r.outcome, RunOutcome::Completed { .. })) {
             self.failed("confirmation", "the prompt did not complete".into())?;
@@ -1415,7 +1450,10 @@ impl Runner {
             self.sleep_until(w_start - 2_000_000).await;
             self.set_intent(participant::imagining(MiCue::ALL[k]));
         }
-        let record = self.stimulus.wait_run(run_id).await;
+        let Some(record) = self.wait_unless_decided(run_id).await else {
+            // The experimenter chose: nothing to decode.
+            return Ok(ranked_event(Vec::new()));
+        };
         self.rest();
         if !record.is_some_and(|r| matches!(r.outcome, RunOutcome::Completed { .. })) {
             self.failed("MI screen", "the MI screen did not complete".into())?;
@@ -1546,6 +1584,11 @@ impl Runner {
             for _ in 0..max_steps {
                 if self.cursor_step(axis, position, target).await? {
                     break;
+                }
+                // A cursor runs many windows: the emergency stop must not wait for them.
+                self.poll_inputs();
+                if self.stop_requested {
+                    return Err(self.stop_now());
                 }
                 if let Some(c) = self.stimulus.cursor() {
                     position = c.position;

@@ -689,6 +689,39 @@ impl Stimulus {
         }
     }
 
+    /// End sequence run `run_id` now, before its planned end (the experimenter decided what
+    /// its window was to ask): it is recorded as stopped for `reason`, the pages show a blank
+    /// screen, and [`Stimulus::wait_run`] returns. Why not: it is not the running sequence (a
+    /// flicker ends by [`Stimulus::end_flicker_early`]).
+    pub fn end_sequence(&self, run_id: u64, reason: &str) -> Result<(), String> {
+        let mut inner = self.lock();
+        let Some(running) = inner.running.as_ref().filter(|r| r.run_id == run_id) else {
+            return Err(format!("run {run_id} is not running"));
+        };
+        if running.end_early.is_some() {
+            return Err(format!("run {run_id} is a flicker"));
+        }
+        let name = running.name;
+        // Dropping its cancel sender ends the run's task before its next screen.
+        let was = inner.running.take();
+        let now_us = self.hub.now_us();
+        if let Some(run) = inner.log.run_mut(run_id) {
+            run.outcome = RunOutcome::Stopped {
+                reason: reason.to_owned(),
+                at_server_us: now_us,
+            };
+        }
+        self.observe_run(&inner, run_id);
+        self.broadcast_screen(&mut inner, Screen::Blank, None, None, None);
+        drop(inner);
+        drop(was);
+        self.hub.log(
+            LogLevel::Info,
+            format!("{name} (run {run_id}) ended early: {reason}"),
+        );
+        Ok(())
+    }
+
     /// Stop whatever runs, clear the cursor, and show every participant the stopped screen.
     pub fn stop(&self, reason: &str) {
         let mut inner = self.lock();
