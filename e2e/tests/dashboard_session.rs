@@ -605,7 +605,10 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
         s.mi2_calibration_trials_per_class = 4;
         s.calibration_cue_s = 2.5;
         s.calibration_record_s = 2.0;
-        let fitted = noir_server::session::offline::calibrate(c).unwrap();
+        let mut fitted = noir_server::session::offline::calibrate(c).unwrap();
+        // EMG (the shortest calibration) is left to the session: it runs through the page,
+        // and the session waits for the experimenter to accept it.
+        fitted.emg = None;
         fitted.save(&models, &c.session.participant).unwrap();
     })
     .await
@@ -642,7 +645,27 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
     .await
     .unwrap();
     click(&b, "#start-session").await;
-    // No calibration (the stored models): the flicker of the "what" decision.
+    // The EMG calibration, then its review: the margin is the dashboard's proposal, and
+    // nothing goes on until Accept.
+    b.wait_for(
+        "the calibration review's Accept",
+        "const a = document.getElementById('accept'); \
+         return a !== null && a.title.startsWith('accept: calibration: EMG margin ')",
+        Duration::from_secs(60),
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let screen = b
+        .eval("return document.querySelector('#mirror')?.dataset.screen ?? ''")
+        .await
+        .unwrap();
+    assert_ne!(
+        screen, "flicker",
+        "the session went on before the review was accepted"
+    );
+    click(&b, "#accept").await;
+    // No MI calibration (the stored models): the flicker of the "what" decision.
     b.wait_for(
         "override buttons of the what decision, by object",
         "return [...document.querySelectorAll('.overrides[data-stage=\"what\"] button.override')] \
@@ -651,8 +674,10 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
     )
     .await
     .unwrap();
-    let calibrations = count_log_lines("calibration");
-    assert_eq!(int(&b, &calibrations).await, 0, "the session calibrated");
+    let calibrations = count_log_lines("MI calibration");
+    assert_eq!(int(&b, &calibrations).await, 0, "the session calibrated MI");
+    let accepted = count_log_lines("calibration review: accepted");
+    assert_eq!(int(&b, &accepted).await, 1, "the review's accept");
     // The mirror names the flickering objects by their scene ids.
     b.wait_for(
         "the mirror of the flicker, its targets by object",

@@ -115,6 +115,9 @@ pub struct SessionConfig {
     /// Pause the loop while no experimenter dashboard is connected (a lab's safety rule; the
     /// unattended `noir demo` turns it off).
     pub pause_without_experimenter: bool,
+    /// A calibration fitted in a dashboard session waits for the experimenter's accept (or a
+    /// reject, which calibrates again) before the session goes on.
+    pub review_calibration: bool,
     /// `[session.dynamic_stopping]`: end the "what" flicker once its decision is confident.
     pub dynamic_stopping: DynamicStoppingConfig,
 }

@@ -11,10 +11,11 @@ use noir_protocol::{ControlCommand, LogLevel};
 use tokio::sync::mpsc;
 
 use super::demo::write_report;
-use super::driver::Runner;
+use super::driver::{ModelSummary, Runner};
 use super::journal;
 use super::models::Models;
 use super::participant::Script;
+use super::review;
 use crate::config::Config;
 use crate::hub::{Hub, SessionControl};
 use crate::live::Live;
@@ -185,16 +186,32 @@ impl SessionManager {
                 Models::default()
             }
         };
-        let calibrated = super::calibrate_missing(
-            &mut models,
-            &self.live,
-            &self.stimulus,
-            &self.config,
-            simulated,
-        )
-        .await;
-        if let Err(e) = calibrated {
-            return self.ended(&e.to_string());
+        let mut inputs = inputs;
+        let stored = review::Present::of(&models);
+        loop {
+            let calibrated = super::calibrate_missing(
+                &mut models,
+                &self.live,
+                &self.stimulus,
+                &self.config,
+                simulated,
+            )
+            .await;
+            if let Err(e) = calibrated {
+                return self.ended(&e.to_string());
+            }
+            let fresh = stored.fresh(&models, cfg.ssvep_method);
+            if fresh.is_empty() || !cfg.review_calibration {
+                break;
+            }
+            let summary = ModelSummary::of(&models).with_ssvep(&models, cfg.ssvep_method);
+            match review::review(&self.hub, &mut inputs, &task.name, &fresh, &summary).await {
+                review::Verdict::Accepted => break,
+                review::Verdict::Again => stored.discard_fresh(&mut models),
+                review::Verdict::Stopped => {
+                    return self.ended("stopped at the calibration review");
+                }
+            }
         }
         if let Err(e) = models.save(&cfg.models_dir, participant) {
             warn(format!("session: the models are not stored: {e}"));

@@ -13,6 +13,7 @@ pub mod models;
 pub mod offline;
 pub mod participant;
 pub mod report;
+pub mod review;
 pub mod stand_in;
 
 use std::sync::Arc;
