@@ -195,8 +195,10 @@ async fn pages_connect_sync_render_and_reconnect() {
         shot.n_bright < (shot.width * shot.height / 10) as usize,
         "mostly bright: {shot:?}"
     );
+    // It keeps drawing (not a speed test: a software renderer on a busy 2-core machine manages
+    // 17 to 60 frames a second).
     let n_frames = frames_in_a_second(&b).await;
-    assert!(n_frames >= 20, "only {n_frames} frames in a second");
+    assert!(n_frames >= 10, "only {n_frames} frames in a second");
     let frames = hub
         .snapshot()
         .into_iter()
@@ -413,9 +415,10 @@ async fn participant_takes_webgpu_when_offered_and_survives_losing_its_device() 
     )
     .await
     .unwrap();
+    // It keeps drawing, as above.
     let n_frames = frames_in_a_second(&b).await;
     assert!(
-        n_frames >= 20,
+        n_frames >= 10,
         "only {n_frames} frames in a second on {want}"
     );
     let row = hub

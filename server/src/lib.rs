@@ -183,6 +183,7 @@ pub struct ServerHandle {
     hub: Arc<Hub>,
     stimulus: Arc<Stimulus>,
     live: Arc<Live>,
+    sessions: Arc<session::manager::SessionManager>,
     token: String,
     serve: tokio::task::JoinHandle<std::io::Result<()>>,
 }
@@ -205,6 +206,11 @@ impl ServerHandle {
     /// the simulated participant's intent.
     pub fn live(&self) -> &Arc<Live> {
         &self.live
+    }
+
+    /// The sessions the dashboard starts (`noir demo --participant person` starts one too).
+    pub fn sessions(&self) -> &Arc<session::manager::SessionManager> {
+        &self.sessions
     }
 
     pub fn experimenter_token(&self) -> &str {
@@ -367,7 +373,7 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
         Arc::clone(&live),
         config.clone(),
     ));
-    hub.set_session_control(Arc::new(session::manager::Controls(manager)));
+    hub.set_session_control(Arc::new(session::manager::Controls(Arc::clone(&manager))));
     tokio::spawn(live::preview::run(
         Arc::clone(&hub),
         Arc::clone(live.eeg()),
@@ -390,6 +396,7 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
         hub,
         stimulus,
         live,
+        sessions: manager,
         token,
         serve,
     })

@@ -131,8 +131,10 @@ struct DemoArgs {
     task: String,
     #[arg(long, default_value = "config/tasks")]
     tasks_dir: PathBuf,
-    /// `sim` (the simulated EEG participant) or `replay` (real recorded trials answer the same
-    /// scripted intent; `[replay]` names the sets).
+    /// `sim` (the simulated EEG participant), `replay` (real recorded trials answer the same
+    /// scripted intent; `[replay]` names the sets) or `person` (a person on the EEG of `[eeg]
+    /// source`, e.g. an LSL amplifier, deciding; the session runs as the dashboard's Start
+    /// session runs it, once the experimenter acknowledges the photosensitivity warning there).
     #[arg(long, default_value = "sim")]
     participant: String,
     /// Open the participant page in headless Chromium (otherwise open the printed URL).
@@ -604,7 +606,8 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     let participant = match args.participant.as_str() {
         "sim" => DemoParticipant::Sim,
         "replay" => DemoParticipant::Replay,
-        other => anyhow::bail!("--participant {other:?}: use `sim` or `replay`"),
+        "person" => DemoParticipant::Person,
+        other => anyhow::bail!("--participant {other:?}: use `sim`, `replay` or `person`"),
     };
     let clench_during = match &args.clench_during {
         None => None,

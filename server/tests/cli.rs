@@ -87,6 +87,48 @@ fn bad_config_fails_at_start_naming_the_key() {
         noir().args(["serve", "--config", "/nonexistent/x.toml"]),
         &["/nonexistent/x.toml"],
     );
+
+    // A person decides on a real EEG source, and only a person decides.
+    let report = dir.join("report");
+    fails_with(
+        noir()
+            .args([
+                "demo",
+                "--task",
+                "WipeSpill",
+                "--participant",
+                "person",
+                "--report",
+            ])
+            .arg(&report),
+        &[
+            "--participant person",
+            "eeg.source",
+            "\"sim\"",
+            "lsl:type=EEG",
+        ],
+    );
+    fails_with(
+        noir()
+            .args(["demo", "--task", "WipeSpill", "--participant", "person"])
+            .args(["--look-wrong-first", "sponge.n.01_1", "--report"])
+            .arg(&report)
+            .env("NOIR_EEG__SOURCE", "lsl:type=EEG"),
+        &["--look-wrong-first", "a person decides"],
+    );
+    // A ROS robot for the Tiago's task is refused before anything starts, naming the key.
+    fails_with(
+        noir()
+            .args(["demo", "--task", "TrashDisposal", "--report"])
+            .arg(&report)
+            .env("NOIR_ROBOT__BACKEND", "ros"),
+        &["TrashDisposal", "robot.ros.robot is Franka"],
+    );
+    assert!(
+        !report.exists(),
+        "a refused demo wrote {}",
+        report.display()
+    );
 }
 
 #[test]

@@ -27,6 +27,10 @@ pub enum DemoParticipant {
     Sim,
     /// Recorded trials answering the script (`[replay]`).
     Replay,
+    /// A person, on the EEG of `[eeg] source` (an LSL amplifier, say): no script; the session
+    /// runs as the dashboard's Start session runs it, and the experimenter briefs the person
+    /// and acknowledges the photosensitivity warning on the dashboard first.
+    Person,
 }
 
 /// What `noir demo` was asked.
@@ -78,6 +82,16 @@ pub enum DemoError {
         "the replay participant's SSVEP set {path} has {n} stimulus frequencies; the session flickers 2 to 4"
     )]
     ReplayFreqs { path: PathBuf, n: usize },
+    #[error(
+        "--participant person decides on the EEG of `eeg.source`, and it is {eeg_source:?}: set it to the amplifier (e.g. lsl:type=EEG)"
+    )]
+    PersonWithoutEeg { eeg_source: String },
+    #[error("--participant person: {option} scripts the simulated participant; a person decides")]
+    PersonScripted { option: &'static str },
+    #[error("the session was refused (the log says why)")]
+    Refused,
+    #[error("the session ended before its loop ran: {0}")]
+    EndedEarly(String),
     #[error("Chromium: {0}")]
     Browser(String),
     #[error("no participant page connected within {0:?}")]
@@ -197,6 +211,7 @@ impl DemoParticipant {
         match self {
             Self::Sim => SIM_PARTICIPANT,
             Self::Replay => REPLAY_PARTICIPANT,
+            Self::Person => "person",
         }
     }
 }
@@ -240,6 +255,9 @@ pub async fn run_demo(
 ) -> Result<DemoOutcome, DemoError> {
     let task = tasks_check::load_task(&opts.tasks_dir, &opts.task)?;
     // The lab's robot first: a wrong `[robot.ros]` is found before anything starts.
+    if opts.participant == DemoParticipant::Person {
+        return run_person(config, opts, on_ready).await;
+    }
     let robot = super::driver::connect_robot(&task, &config.robot).await?;
     config.eeg.source = "sim".into();
     if opts.participant == DemoParticipant::Replay {
@@ -262,6 +280,75 @@ pub async fn run_demo(
     // The recording closes (footers written) before the report says where it is.
     let _ = handle.shutdown().await;
     drop(browser);
+    let (log, failure) = result?;
+    let (report_md, report_html, session_json) = write_report(&opts.report_dir, &log)?;
+    Ok(DemoOutcome {
+        solved: log.solved,
+        report_md,
+        report_html,
+        session_json,
+        recording,
+        failure,
+    })
+}
+
+/// A person's session: the configured EEG and robot, the dashboard's session path (its review
+/// of a fresh calibration, pause, overrides, stop), the report written where `--report` says.
+async fn run_person(
+    mut config: Config,
+    opts: &DemoOptions,
+    on_ready: impl FnOnce(&str, &str),
+) -> Result<DemoOutcome, DemoError> {
+    let source = config.eeg.source.clone();
+    if source == "sim" || source == "replay" {
+        return Err(DemoError::PersonWithoutEeg { eeg_source: source });
+    }
+    if opts.first_look_wrong.is_some() {
+        return Err(DemoError::PersonScripted {
+            option: "--look-wrong-first",
+        });
+    }
+    if opts.clench_during.is_some() {
+        return Err(DemoError::PersonScripted {
+            option: "--clench-during",
+        });
+    }
+    config.session.tasks_dir.clone_from(&opts.tasks_dir);
+    config.recording.dir = opts.report_dir.clone();
+    config.stimulus.startup_scene = "none".into();
+    let handle = crate::start(&config).await?;
+    on_ready(&handle.participant_url(), &handle.experimenter_url());
+    let hub = Arc::clone(handle.hub());
+    hub.log(
+        LogLevel::Info,
+        format!(
+            "demo: a person on {source}: brief them on flicker and photosensitivity, then acknowledge it on the dashboard; task {} starts then",
+            opts.task
+        ),
+    );
+    let result = async {
+        while !handle.stimulus().photosensitivity_acknowledged() {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        if !handle.sessions().start_session("demo", &opts.task) {
+            return Err(DemoError::Refused);
+        }
+        let finished = handle.sessions().wait_finished().await;
+        match finished {
+            Some(super::manager::Finished {
+                log: Some(log),
+                why,
+            }) => {
+                let failure = (!log.solved).then_some(why);
+                Ok((log, failure))
+            }
+            Some(super::manager::Finished { why, log: None }) => Err(DemoError::EndedEarly(why)),
+            None => Err(DemoError::EndedEarly("no session ran".into())),
+        }
+    }
+    .await;
+    let recording = handle.live().recorder().path().map(Path::to_owned);
+    let _ = handle.shutdown().await;
     let (log, failure) = result?;
     let (report_md, report_html, session_json) = write_report(&opts.report_dir, &log)?;
     Ok(DemoOutcome {

@@ -39,6 +39,15 @@ pub struct SessionManager {
     live: Arc<Live>,
     config: Config,
     running: Mutex<Option<mpsc::UnboundedSender<Input>>>,
+    /// How the last session ended, and its log when its loop ran.
+    finished: Mutex<Option<Finished>>,
+}
+
+/// How a session ended.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    pub why: String,
+    pub log: Option<super::driver::SessionLog>,
 }
 
 impl SessionManager {
@@ -49,7 +58,29 @@ impl SessionManager {
             live,
             config,
             running: Mutex::new(None),
+            finished: Mutex::new(None),
         }
+    }
+
+    /// Starts a session of `task` as the dashboard's Start session does (`who` is named in the
+    /// log); whether it started (a refusal is logged with its reason).
+    pub fn start_session(self: &Arc<Self>, who: &str, task: &str) -> bool {
+        self.start(who, task);
+        self.running().is_some()
+    }
+
+    /// Waits until no session runs, then how the last one ended.
+    pub async fn wait_finished(&self) -> Option<Finished> {
+        while self.running().as_ref().is_some_and(|tx| !tx.is_closed()) {
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        }
+        self.finished_slot().take()
+    }
+
+    fn finished_slot(&self) -> std::sync::MutexGuard<'_, Option<Finished>> {
+        self.finished
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     fn running(&self) -> std::sync::MutexGuard<'_, Option<mpsc::UnboundedSender<Input>>> {
@@ -87,6 +118,7 @@ impl SessionManager {
         let (tx, rx) = mpsc::unbounded_channel();
         *running = Some(tx);
         drop(running);
+        self.finished_slot().take();
         super::announce(&self.hub, &task.name);
         self.hub.log(
             LogLevel::Info,
@@ -246,10 +278,15 @@ impl SessionManager {
                 .log(LogLevel::Info, format!("session report: {}", md.display())),
             Err(e) => warn(format!("session report not written: {e}")),
         }
-        match result {
-            Ok(()) => self.ended("the goal holds"),
-            Err(e) => self.ended(&e.to_string()),
-        }
+        let why = match result {
+            Ok(()) => "the goal holds".to_owned(),
+            Err(e) => e.to_string(),
+        };
+        *self.finished_slot() = Some(Finished {
+            why: why.clone(),
+            log: Some(log),
+        });
+        self.ended(&why);
     }
 
     /// Where reports and journals go: the recording folder (`recordings` when recording is
@@ -268,6 +305,10 @@ impl SessionManager {
     }
 
     fn ended(&self, why: &str) {
+        self.finished_slot().get_or_insert_with(|| Finished {
+            why: why.to_owned(),
+            log: None,
+        });
         *self.running() = None;
         self.hub
             .log(LogLevel::Info, format!("session ended: {why}"));
