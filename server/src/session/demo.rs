@@ -276,10 +276,20 @@ pub async fn run_demo(
         None
     };
     let result = session(&config, opts, task, robot, &handle).await;
-    let recording = handle.live().recorder().path().map(Path::to_owned);
-    // The recording closes (footers written) before the report says where it is.
-    let _ = handle.shutdown().await;
+    let outcome = finish(handle, opts, result).await;
     drop(browser);
+    outcome
+}
+
+/// Closes the server (the recording's footers are written before the report says where it is)
+/// and writes the report of the session's `result`.
+async fn finish(
+    handle: crate::ServerHandle,
+    opts: &DemoOptions,
+    result: Result<(SessionLog, Option<String>), DemoError>,
+) -> Result<DemoOutcome, DemoError> {
+    let recording = handle.live().recorder().path().map(Path::to_owned);
+    let _ = handle.shutdown().await;
     let (log, failure) = result?;
     let (report_md, report_html, session_json) = write_report(&opts.report_dir, &log)?;
     Ok(DemoOutcome {
@@ -347,18 +357,7 @@ async fn run_person(
         }
     }
     .await;
-    let recording = handle.live().recorder().path().map(Path::to_owned);
-    let _ = handle.shutdown().await;
-    let (log, failure) = result?;
-    let (report_md, report_html, session_json) = write_report(&opts.report_dir, &log)?;
-    Ok(DemoOutcome {
-        solved: log.solved,
-        report_md,
-        report_html,
-        session_json,
-        recording,
-        failure,
-    })
+    finish(handle, opts, result).await
 }
 
 async fn session(
