@@ -9,6 +9,7 @@ pub mod camera;
 pub mod config;
 pub mod eval;
 pub mod hub;
+pub mod learning;
 pub mod live;
 pub mod perception;
 pub mod recording;

@@ -117,6 +117,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Robot learning (the paper's few-shot object + skill retrieval).
+    Learn {
+        #[command(subcommand)]
+        which: LearnCommand,
+    },
     /// Convert a public dataset's own files into the .npz trial layout `noir eval` reads.
     Convert {
         #[command(subcommand)]
@@ -157,6 +162,83 @@ struct DemoArgs {
     page_timeout_s: f64,
     #[command(flatten)]
     config: ConfigArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum LearnCommand {
+    /// Render a task's few-shot dataset with the simulator camera (15 observations per
+    /// object-skill pair and split), encode it with the frozen encoder, train the retrieval
+    /// model on the training split and print its accuracy on each held-out split (base,
+    /// position, pose, instance, context) next to a random and a nearest-class-mean baseline
+    /// (Markdown; --json for one JSON object). See docs/learning.md.
+    Eval(LearnEvalArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct LearnEvalArgs {
+    #[arg(long)]
+    json: bool,
+    /// A Franka task in --tasks-dir.
+    #[arg(long, default_value = "CookPasta")]
+    task: String,
+    #[arg(long, default_value = "config/tasks")]
+    tasks_dir: PathBuf,
+    /// Training epochs [default: learn.retrieval.epochs, 100 as in the paper].
+    #[arg(long, value_name = "N")]
+    epochs: Option<usize>,
+    /// Seeds the scene variations and the training.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// Observations per object-skill pair in each split.
+    #[arg(long, value_name = "N", default_value_t = 15)]
+    per_label: usize,
+    /// The ONNX encoder [default: learn.encoder.model, else efficientnet_lite0.onnx in
+    /// ../shared/models].
+    #[arg(long, value_name = "FILE.onnx")]
+    model: Option<PathBuf>,
+    /// A TOML file whose [learn] table configures the encoder and training (other tables
+    /// ignored).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+}
+
+#[allow(clippy::print_stdout, clippy::print_stderr)]
+fn learn_eval(args: &LearnEvalArgs) -> anyhow::Result<()> {
+    use noir_server::learning::dataset::DatasetConfig;
+    use noir_server::learning::eval::EvalConfig;
+    let mut learn = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            noir_learn::LearnConfig::from_toml(&text, path)?
+        }
+        None => noir_learn::LearnConfig::default(),
+    };
+    if let Some(epochs) = args.epochs {
+        learn.retrieval.epochs = epochs;
+    }
+    if let Some(model) = &args.model {
+        learn.encoder.model = Some(model.clone());
+    }
+    learn.retrieval.seed = args.seed;
+    let config = EvalConfig {
+        dataset: DatasetConfig {
+            tasks_dir: args.tasks_dir.clone(),
+            task: args.task.clone(),
+            train_per_label: args.per_label,
+            test_per_label: args.per_label,
+            seed: args.seed,
+            ..DatasetConfig::default()
+        },
+        learn,
+    };
+    let report = noir_server::learning::eval::run(&config, |line| eprintln!("{line}"))?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", report.markdown());
+    }
+    Ok(())
 }
 
 #[derive(Debug, Subcommand)]
@@ -496,6 +578,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Detect(args) => detect(&args),
+        Command::Learn {
+            which: LearnCommand::Eval(args),
+        } => learn_eval(&args),
         Command::Convert { which } => {
             let (sets, out) = match which {
                 ConvertCommand::Kolodziej { dir, out } => (convert::kolodziej(&dir)?, out),

@@ -1,0 +1,566 @@
+//! A few-shot dataset rendered by the simulator camera (paper NOIR, Sec. 3.3 and App. 7.1).
+//!
+//! A Franka task's reference solution is run on its simulator; before each step the camera's
+//! scene is kept as a *stage*, labelled with the (object, skill) that step does: the object as
+//! the participant would pick it under "what" ([`object_of`]: the held object for placing, else
+//! the object nearest the step's point), the skill by its name. Each label gets
+//! `per_label` observations per split, cycling through the stages it occurs at (CookPasta pushes
+//! its knob at the first and the last step). An observation is its stage's scene with the
+//! objects changed in the rendered scene, not re-simulated, which for objects at rest is the same
+//! picture. Objects resting on another (the pot on the stove, the pasta in the pot) move with
+//! it; the held object and the arm stay where they are.
+//!
+//! Every observation gets a small jitter (each resting group moved up to 1 cm in x and y and
+//! turned up to 5° about z), so no two are the same picture. The splits then differ by:
+//! - `train`, `base`: the jitter only (different seeded draws: `base` is the held-out set the
+//!   training data is most like);
+//! - `position`: each group moved 5–10 cm in a random direction (kept on the table);
+//! - `pose`: each group turned 45–135° either way about z (invisible on a cylinder's body: only
+//!   what is not symmetric, boxes and groups, shows it);
+//! - `instance`: each object scaled by 0.7–0.85 or 1.15–1.3 about its base, and its colour's
+//!   channels permuted (another variant of the same category: colour and size; the scene
+//!   spec has no shape variants of a category);
+//! - `context`: 2–4 distractors (boxes, cylinders and spheres of 2.5–5 cm, random colours) on
+//!   free spots of the table, at least 10 cm from every object.
+//!
+//! One seed gives one dataset.
+
+use std::path::PathBuf;
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use noir_learn::{Label, RgbImage};
+use noir_robot::FrankaSim;
+use noir_robot::backend::{RobotBackend, SkillStatus};
+use noir_robot::scene::{ObjectState, Shape as ObjectShape, TableSpec};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{RngCore, SeedableRng};
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::camera::robot_view::{HullMeshes, franka_scene};
+use crate::camera::{Camera, CameraError, CameraScene, Item, Shape};
+use crate::session::catalog::object_of;
+use crate::tasks::tasks_check::{self, SKILL_TIMEOUT_S, TaskError, TaskRobot};
+
+/// A dataset split.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    Train,
+    Base,
+    Position,
+    Pose,
+    Instance,
+    Context,
+}
+
+impl Split {
+    /// The held-out splits, in report order.
+    pub const TESTS: [Split; 5] = [
+        Split::Base,
+        Split::Position,
+        Split::Pose,
+        Split::Instance,
+        Split::Context,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Base => "base",
+            Split::Position => "position",
+            Split::Pose => "pose",
+            Split::Instance => "instance",
+            Split::Context => "context",
+        }
+    }
+}
+
+/// What to generate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetConfig {
+    /// The folder of tasks (`config/tasks`).
+    pub tasks_dir: PathBuf,
+    /// A Franka task, e.g. `CookPasta`.
+    pub task: String,
+    /// Observations of each label in the training split (the paper: 15).
+    pub train_per_label: usize,
+    /// Observations of each label in each held-out split.
+    pub test_per_label: usize,
+    /// Seeds every variation.
+    pub seed: u64,
+    pub width_px: u32,
+    pub height_px: u32,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            tasks_dir: noir_onnx::workspace_root().join("config/tasks"),
+            task: "CookPasta".into(),
+            train_per_label: 15,
+            test_per_label: 15,
+            seed: 0,
+            width_px: 320,
+            height_px: 240,
+        }
+    }
+}
+
+/// One rendered observation.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    pub split: Split,
+    /// The solution step (0-based) whose scene this is.
+    pub stage: usize,
+    pub label: Label,
+    pub image: RgbImage,
+}
+
+/// Why the dataset could not be made.
+#[derive(Debug, Error)]
+pub enum DatasetError {
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    #[error("task {task} is for the {robot:?} robot; the dataset renders Franka tasks")]
+    NotFranka { task: String, robot: TaskRobot },
+    #[error("task {task}, step {step}: {problem}")]
+    Step {
+        task: String,
+        step: usize,
+        problem: String,
+    },
+    #[error("task {task}: {problem}")]
+    Labels { task: String, problem: String },
+    #[error("the dataset's camera: {0}")]
+    Camera(#[from] CameraError),
+    #[error("a rendered frame: {0}")]
+    Image(#[from] noir_learn::OnnxError),
+}
+
+/// A stage: the scene before a solution step, and what that step does.
+#[derive(Debug, Clone)]
+pub struct Stage {
+    pub step: usize,
+    pub label: Label,
+    scene: CameraScene,
+    groups: Vec<Group>,
+}
+
+/// Objects moved together: a root resting on the table and whatever rests on it.
+#[derive(Debug, Clone)]
+struct Group {
+    /// Mask ids (the root first).
+    members: Vec<Member>,
+    /// The root's centre, m.
+    centre_m: [f32; 3],
+    /// The root's footprint radius, m.
+    radius_m: f32,
+}
+
+#[derive(Debug, Clone)]
+struct Member {
+    mask_id: u32,
+    centre_m: [f32; 3],
+    half_height_m: f32,
+}
+
+/// The stages of `config.task`, in solution order.
+pub fn stages(config: &DatasetConfig) -> Result<Vec<Stage>, DatasetError> {
+    let task = tasks_check::load_task(&config.tasks_dir, &config.task)?;
+    if task.robot != TaskRobot::Franka {
+        return Err(DatasetError::NotFranka {
+            task: task.name,
+            robot: task.robot,
+        });
+    }
+    let step_error = |step: usize, problem: String| DatasetError::Step {
+        task: task.name.clone(),
+        step: step + 1,
+        problem,
+    };
+    let mut sim = FrankaSim::new(&task.scene).map_err(|e| step_error(0, e.to_string()))?;
+    let mut hulls = HullMeshes::default();
+    let mut out = Vec::with_capacity(task.solution.len());
+    for (step, command) in task.solution.iter().enumerate() {
+        let state = sim.state();
+        let object = object_of(command, &state, &[])
+            .map(|id| on_top(&id, command, &state.objects))
+            .ok_or_else(|| {
+                step_error(
+                    step,
+                    "no object the step acts on (nothing held, nothing near)".into(),
+                )
+            })?;
+        let (scene, _) = franka_scene(&sim, &task.scene.table, &mut hulls);
+        out.push(Stage {
+            step,
+            label: Label::new(object, command.skill().as_str()),
+            scene,
+            groups: groups(&sim.objects()),
+        });
+        let status = sim
+            .run_skill(command, SKILL_TIMEOUT_S)
+            .map_err(|e| step_error(step, e.to_string()))?;
+        if !matches!(status, SkillStatus::Done { .. }) {
+            return Err(step_error(
+                step,
+                format!("the step did not finish: {status:?}"),
+            ));
+        }
+    }
+    Ok(out)
+}
+
+/// Of the objects as near the step's point as `nearest` (within 1 cm in the table plane), the
+/// topmost: pouring at the pot on the stove acts on the pot, not on the stove under it (both
+/// are centred there, and the catalog's nearest-first choice would give the stove).
+fn on_top(nearest: &str, command: &noir_robot::SkillCommand, objects: &[ObjectState]) -> String {
+    let Some((_, p)) = command.position() else {
+        return nearest.to_owned();
+    };
+    if matches!(command, noir_robot::SkillCommand::Placing { .. }) {
+        return nearest.to_owned();
+    }
+    let plane = |o: &ObjectState| {
+        let q = o.pose.position_m;
+        (q[0] - p[0]).hypot(q[1] - p[1])
+    };
+    let Some(reference) = objects.iter().find(|o| o.id == nearest) else {
+        return nearest.to_owned();
+    };
+    let d = plane(reference);
+    objects
+        .iter()
+        .filter(|o| !o.held && !o.role.is_patch() && plane(o) <= d + 0.01)
+        .max_by(|a, b| a.pose.position_m[2].total_cmp(&b.pose.position_m[2]))
+        .map_or_else(|| nearest.to_owned(), |o| o.id.clone())
+}
+
+/// The labels in order of first appearance, each with the stages it occurs at.
+pub fn labels(stages: &[Stage]) -> Vec<(Label, Vec<usize>)> {
+    let mut out: Vec<(Label, Vec<usize>)> = Vec::new();
+    for (i, s) in stages.iter().enumerate() {
+        match out.iter_mut().find(|(l, _)| *l == s.label) {
+            Some((_, at)) => at.push(i),
+            None => out.push((s.label.clone(), vec![i])),
+        }
+    }
+    out
+}
+
+/// Render every split: `train_per_label` training and `test_per_label` held-out observations
+/// per label and split. `progress` is told each split as it starts.
+pub fn generate(
+    config: &DatasetConfig,
+    mut progress: impl FnMut(Split),
+) -> Result<Vec<Observation>, DatasetError> {
+    let stages = stages(config)?;
+    let labels = labels(&stages);
+    if labels.len() < 2 {
+        return Err(DatasetError::Labels {
+            task: config.task.clone(),
+            problem: format!(
+                "its solution has {} (object, skill) label(s); retrieval needs two",
+                labels.len()
+            ),
+        });
+    }
+    let table = tasks_check::load_task(&config.tasks_dir, &config.task)?
+        .scene
+        .table;
+    let mut camera = Camera::new(config.width_px, config.height_px)?;
+    let mut out = Vec::new();
+    let splits = std::iter::once((Split::Train, config.train_per_label))
+        .chain(Split::TESTS.map(|s| (s, config.test_per_label)));
+    for (split_index, (split, n)) in splits.enumerate() {
+        progress(split);
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            config
+                .seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(split_index as u64),
+        );
+        for (label, at) in &labels {
+            for i in 0..n {
+                let stage = &stages[at[i % at.len()]];
+                let scene = vary(stage, split, &table, &mut rng);
+                let frame = camera.render(&scene)?;
+                out.push(Observation {
+                    split,
+                    stage: stage.step,
+                    label: label.clone(),
+                    image: RgbImage::new(frame.width_px, frame.height_px, frame.rgb)?,
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The resting groups of the scene's objects (mask id `i + 1` is `objects[i]`, as
+/// [`franka_scene`] numbers them); a held object is in none, so it stays in the gripper.
+fn groups(objects: &[ObjectState]) -> Vec<Group> {
+    let radius = |o: &ObjectState| match o.shape {
+        ObjectShape::Box { size_m } => (size_m[0].hypot(size_m[1]) / 2.0) as f32,
+        ObjectShape::Cylinder { radius_m, .. } | ObjectShape::Sphere { radius_m } => {
+            radius_m as f32
+        }
+    };
+    let centre = |o: &ObjectState| o.pose.position_m.map(|v| v as f32);
+    // What each object rests on: the lowest object under its centre, if any.
+    let support = |i: usize| -> Option<usize> {
+        let c = centre(&objects[i]);
+        objects
+            .iter()
+            .enumerate()
+            .filter(|&(j, o)| {
+                let d = centre(o);
+                j != i && !o.held && d[2] < c[2] && (c[0] - d[0]).hypot(c[1] - d[1]) < radius(o)
+            })
+            .min_by(|a, b| centre(a.1)[2].total_cmp(&centre(b.1)[2]))
+            .map(|(j, _)| j)
+    };
+    let mut out: Vec<(usize, Group)> = Vec::new();
+    for (i, o) in objects.iter().enumerate() {
+        if o.held {
+            continue;
+        }
+        let root = support(i).unwrap_or(i);
+        let member = Member {
+            mask_id: i as u32 + 1,
+            centre_m: centre(o),
+            half_height_m: o.shape.half_height_m() as f32,
+        };
+        match out.iter_mut().find(|(r, _)| *r == root) {
+            Some((_, g)) if root == i => g.members.insert(0, member),
+            Some((_, g)) => g.members.push(member),
+            None => out.push((
+                root,
+                Group {
+                    members: vec![member],
+                    centre_m: centre(&objects[root]),
+                    radius_m: radius(&objects[root]),
+                },
+            )),
+        }
+    }
+    out.into_iter().map(|(_, g)| g).collect()
+}
+
+fn uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
+    lo + (hi - lo) * ((rng.next_u32() >> 8) as f32 / (1u32 << 24) as f32)
+}
+
+fn sign(rng: &mut ChaCha8Rng) -> f32 {
+    if rng.next_u32() & 1 == 0 { 1.0 } else { -1.0 }
+}
+
+const JITTER_M: f32 = 0.01;
+const JITTER_RAD: f32 = 5.0 * std::f32::consts::PI / 180.0;
+
+/// The stage's scene as `split` changes it (see the module docs).
+fn vary(stage: &Stage, split: Split, table: &TableSpec, rng: &mut ChaCha8Rng) -> CameraScene {
+    let mut scene = stage.scene.clone();
+    let [x0, y0] = table.min_m.map(|v| v as f32);
+    let [x1, y1] = table.max_m.map(|v| v as f32);
+    for group in &stage.groups {
+        let mut offset = [
+            uniform(rng, -JITTER_M, JITTER_M),
+            uniform(rng, -JITTER_M, JITTER_M),
+        ];
+        let mut yaw = uniform(rng, -JITTER_RAD, JITTER_RAD);
+        match split {
+            Split::Position => {
+                let angle = uniform(rng, 0.0, std::f32::consts::TAU);
+                let d = uniform(rng, 0.05, 0.10);
+                offset[0] += d * angle.cos();
+                offset[1] += d * angle.sin();
+            }
+            Split::Pose => yaw += sign(rng) * uniform(rng, 45f32.to_radians(), 135f32.to_radians()),
+            _ => {}
+        }
+        // Keep the group's footprint on the table.
+        let [cx, cy, _] = group.centre_m;
+        let r = group.radius_m;
+        offset[0] = (cx + offset[0]).clamp(x0 + r, (x1 - r).max(x0 + r)) - cx;
+        offset[1] = (cy + offset[1]).clamp(y0 + r, (y1 - r).max(y0 + r)) - cy;
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
+        let pivot = Point3::from(group.centre_m);
+        for member in &group.members {
+            let instance = (split == Split::Instance).then(|| {
+                let scale = if rng.next_u32() & 1 == 0 {
+                    uniform(rng, 0.7, 0.85)
+                } else {
+                    uniform(rng, 1.15, 1.3)
+                };
+                (scale, (rng.next_u32() % 2) as usize + 1)
+            });
+            for item in scene
+                .items
+                .iter_mut()
+                .filter(|i| i.mask_id == member.mask_id)
+            {
+                if let Some((scale, rotate)) = instance {
+                    resize(item, member, scale);
+                    item.color_rgb.rotate_left(rotate);
+                }
+                let p = pivot + turn * (Point3::from(item.translation_m) - pivot);
+                item.translation_m = [p.x + offset[0], p.y + offset[1], p.z];
+                let [qx, qy, qz, qw] = item.rotation_xyzw;
+                let q = turn
+                    * UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz));
+                let c = q.as_ref().coords;
+                item.rotation_xyzw = [c.x, c.y, c.z, c.w];
+            }
+        }
+    }
+    if split == Split::Context {
+        add_distractors(&mut scene, stage, table, rng);
+    }
+    scene
+}
+
+/// Scale an item of `member` by `scale` about the member's base (its bottom stays put).
+fn resize(item: &mut Item, member: &Member, scale: f32) {
+    let [cx, cy, cz] = member.centre_m;
+    let base = [cx, cy, cz - member.half_height_m];
+    for (t, b) in item.translation_m.iter_mut().zip(base) {
+        *t = b + (*t - b) * scale;
+    }
+    match &mut item.shape {
+        Shape::Box { half_extents_m } => half_extents_m.iter_mut().for_each(|h| *h *= scale),
+        Shape::Cylinder {
+            radius_m,
+            half_height_m,
+        } => {
+            *radius_m *= scale;
+            *half_height_m *= scale;
+        }
+        Shape::Sphere { radius_m } => *radius_m *= scale,
+        Shape::Mesh { scale: s, .. } => s.iter_mut().for_each(|v| *v *= scale),
+    }
+}
+
+/// 2–4 unselectable objects on free spots of the table.
+fn add_distractors(
+    scene: &mut CameraScene,
+    stage: &Stage,
+    table: &TableSpec,
+    rng: &mut ChaCha8Rng,
+) {
+    let [x0, y0] = table.min_m.map(|v| v as f32);
+    let [x1, y1] = table.max_m.map(|v| v as f32);
+    let taken: Vec<[f32; 2]> = scene
+        .items
+        .iter()
+        .filter(|i| i.mask_id != 0)
+        .map(|i| [i.translation_m[0], i.translation_m[1]])
+        .chain(stage.groups.iter().map(|g| [g.centre_m[0], g.centre_m[1]]))
+        .collect();
+    let mut placed: Vec<[f32; 2]> = Vec::new();
+    let n = 2 + (rng.next_u32() % 3) as usize;
+    for _ in 0..n {
+        // A few tries for a free spot; a crowded table gets fewer distractors.
+        for _ in 0..50 {
+            let p = [
+                uniform(rng, x0 + 0.05, x1 - 0.05),
+                uniform(rng, y0 + 0.05, y1 - 0.05),
+            ];
+            let free = taken
+                .iter()
+                .chain(&placed)
+                .all(|q| (p[0] - q[0]).hypot(p[1] - q[1]) >= 0.10);
+            if !free {
+                continue;
+            }
+            let size = uniform(rng, 0.025, 0.05);
+            let (shape, half_height) = match rng.next_u32() % 3 {
+                0 => (
+                    Shape::Box {
+                        half_extents_m: [
+                            size / 2.0,
+                            uniform(rng, 0.4, 1.0) * size / 2.0,
+                            size / 2.0,
+                        ],
+                    },
+                    size / 2.0,
+                ),
+                1 => (
+                    Shape::Cylinder {
+                        radius_m: size / 2.0,
+                        half_height_m: size,
+                    },
+                    size,
+                ),
+                _ => (
+                    Shape::Sphere {
+                        radius_m: size / 2.0,
+                    },
+                    size / 2.0,
+                ),
+            };
+            scene.items.push(Item {
+                shape,
+                translation_m: [p[0], p[1], half_height],
+                rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+                color_rgb: [
+                    uniform(rng, 0.1, 0.95),
+                    uniform(rng, 0.1, 0.95),
+                    uniform(rng, 0.1, 0.95),
+                ],
+                mask_id: 0,
+            });
+            placed.push(p);
+            break;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // test code
+
+    use super::*;
+
+    #[test]
+    fn cook_pasta_stages_are_labelled_with_what_each_step_acts_on() {
+        let stages = stages(&DatasetConfig::default()).unwrap();
+        let got: Vec<String> = stages
+            .iter()
+            .map(|s| format!("{} {}", s.label.object, s.label.skill))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                "knob.n.01_1 pushing",
+                "pitcher.n.02_1 picking",
+                "pot.n.01_1 pouring",
+                "pitcher.n.02_1 placing",
+                "pasta.n.02_1 picking",
+                "pasta.n.02_1 placing",
+                "knob.n.01_1 pushing",
+            ]
+        );
+        // Six pairs: the knob is pushed at the first and the last stage.
+        let labels = labels(&stages);
+        assert_eq!(labels.len(), 6);
+        assert_eq!(labels[0].1, [0, 6]);
+        // The pot rests on the stove and moves with it; the held pitcher is in no group.
+        let pour = &stages[2];
+        let stove = pour
+            .groups
+            .iter()
+            .find(|g| g.members[0].mask_id == 1)
+            .unwrap();
+        assert_eq!(
+            stove.members.iter().map(|m| m.mask_id).collect::<Vec<_>>(),
+            [1, 3]
+        );
+        assert!(
+            pour.groups
+                .iter()
+                .all(|g| g.members.iter().all(|m| m.mask_id != 4))
+        );
+    }
+}
