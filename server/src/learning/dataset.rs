@@ -14,7 +14,8 @@
 //! turned up to 5° about z), so no two are the same picture. The splits then differ by:
 //! - `train`, `base`: the jitter only (different seeded draws: `base` is the held-out set the
 //!   training data is most like);
-//! - `position`: each group moved 5–10 cm in a random direction (kept on the table);
+//! - `position`: each group moved 5–10 cm in a random direction (kept on the table and, where
+//!   30 draws allow, clear of the groups moved before it);
 //! - `pose`: each group turned 45–135° either way about z (invisible on a cylinder's body: only
 //!   what is not symmetric, boxes and groups, shows it);
 //! - `instance`: each object scaled by 0.7–0.85 or 1.15–1.3 about its base, and its colour's
@@ -364,27 +365,46 @@ fn vary(stage: &Stage, split: Split, table: &TableSpec, rng: &mut ChaCha8Rng) ->
     let mut scene = stage.scene.clone();
     let [x0, y0] = table.min_m.map(|v| v as f32);
     let [x1, y1] = table.max_m.map(|v| v as f32);
+    // Each group's new centre and radius, so later groups keep clear of it.
+    let mut placed: Vec<([f32; 2], [f32; 2], f32)> = Vec::new();
     for group in &stage.groups {
-        let mut offset = [
-            uniform(rng, -JITTER_M, JITTER_M),
-            uniform(rng, -JITTER_M, JITTER_M),
-        ];
-        let mut yaw = uniform(rng, -JITTER_RAD, JITTER_RAD);
-        match split {
-            Split::Position => {
+        let [cx, cy, _] = group.centre_m;
+        let r = group.radius_m;
+        let draw = |rng: &mut ChaCha8Rng| {
+            let mut offset = [
+                uniform(rng, -JITTER_M, JITTER_M),
+                uniform(rng, -JITTER_M, JITTER_M),
+            ];
+            if split == Split::Position {
                 let angle = uniform(rng, 0.0, std::f32::consts::TAU);
                 let d = uniform(rng, 0.05, 0.10);
                 offset[0] += d * angle.cos();
                 offset[1] += d * angle.sin();
             }
-            Split::Pose => yaw += sign(rng) * uniform(rng, 45f32.to_radians(), 135f32.to_radians()),
-            _ => {}
+            // Keep the group's footprint on the table.
+            [
+                (cx + offset[0]).clamp(x0 + r, (x1 - r).max(x0 + r)) - cx,
+                (cy + offset[1]).clamp(y0 + r, (y1 - r).max(y0 + r)) - cy,
+            ]
+        };
+        // Redraw (a few times) an offset that would put the group onto one already placed,
+        // unless they were that close in the stage itself.
+        let mut offset = draw(rng);
+        for _ in 0..30 {
+            let clear = placed.iter().all(|(moved, was, other_r)| {
+                let gap = (r + other_r + 0.01).min((cx - was[0]).hypot(cy - was[1]));
+                (cx + offset[0] - moved[0]).hypot(cy + offset[1] - moved[1]) >= gap
+            });
+            if clear {
+                break;
+            }
+            offset = draw(rng);
         }
-        // Keep the group's footprint on the table.
-        let [cx, cy, _] = group.centre_m;
-        let r = group.radius_m;
-        offset[0] = (cx + offset[0]).clamp(x0 + r, (x1 - r).max(x0 + r)) - cx;
-        offset[1] = (cy + offset[1]).clamp(y0 + r, (y1 - r).max(y0 + r)) - cy;
+        placed.push(([cx + offset[0], cy + offset[1]], [cx, cy], r));
+        let mut yaw = uniform(rng, -JITTER_RAD, JITTER_RAD);
+        if split == Split::Pose {
+            yaw += sign(rng) * uniform(rng, 45f32.to_radians(), 135f32.to_radians());
+        }
         let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
         let pivot = Point3::from(group.centre_m);
         for member in &group.members {
