@@ -3,7 +3,8 @@
 //! A Franka task's reference solution is run on its simulator; before each step the camera's
 //! scene is kept as a *stage*, labelled with the (object, skill) that step does: the object as
 //! the participant would pick it under "what" ([`object_of`]: the held object for placing, else
-//! the object nearest the step's point), the skill by its name. Each label gets
+//! the object nearest the step's point; a pouring step's is the container poured into), the
+//! skill by its name. Each label gets
 //! `per_label` observations per split, cycling through the stages it occurs at (CookPasta pushes
 //! its knob at the first and the last step). An observation is its stage's scene with the
 //! objects changed in the rendered scene, not re-simulated, which for objects at rest is the same
@@ -32,7 +33,7 @@ use nalgebra::{Point3, UnitQuaternion, Vector3};
 use noir_learn::{Label, RgbImage};
 use noir_robot::FrankaSim;
 use noir_robot::backend::{RobotBackend, SkillStatus};
-use noir_robot::scene::{ObjectState, Shape as ObjectShape, TableSpec};
+use noir_robot::scene::{ObjectState, Role, Shape as ObjectShape, TableSpec};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
 use serde::Serialize;
@@ -213,29 +214,34 @@ pub fn stages(config: &DatasetConfig) -> Result<Vec<Stage>, DatasetError> {
     Ok(out)
 }
 
-/// Of the objects as near the step's point as `nearest` (within 1 cm in the table plane), the
-/// topmost: pouring at the pot on the stove acts on the pot, not on the stove under it (both
-/// are centred there, and the catalog's nearest-first choice would give the stove).
+/// What a pouring step pours into: the topmost container whose footprint holds the step's
+/// point, so pouring at the pot on the stove is the pot's, not the stove's under it nor a
+/// mushroom already in it (the catalog's nearest-first choice can give either). Other steps,
+/// and a pour at no container, keep `nearest`.
 fn on_top(nearest: &str, command: &noir_robot::SkillCommand, objects: &[ObjectState]) -> String {
-    let Some((_, p)) = command.position() else {
+    let noir_robot::SkillCommand::Pouring { position_m: p, .. } = command else {
         return nearest.to_owned();
     };
-    if matches!(command, noir_robot::SkillCommand::Placing { .. }) {
-        return nearest.to_owned();
-    }
-    let plane = |o: &ObjectState| {
-        let q = o.pose.position_m;
-        (q[0] - p[0]).hypot(q[1] - p[1])
-    };
-    let Some(reference) = objects.iter().find(|o| o.id == nearest) else {
-        return nearest.to_owned();
-    };
-    let d = plane(reference);
     objects
         .iter()
-        .filter(|o| !o.held && !o.role.is_patch() && plane(o) <= d + 0.01)
+        .filter(|o| {
+            let q = o.pose.position_m;
+            !o.held
+                && matches!(o.role, Role::Container { .. })
+                && (q[0] - p[0]).hypot(q[1] - p[1]) < f64::from(footprint_m(o))
+        })
         .max_by(|a, b| a.pose.position_m[2].total_cmp(&b.pose.position_m[2]))
         .map_or_else(|| nearest.to_owned(), |o| o.id.clone())
+}
+
+/// The radius of an object's footprint on the table, m.
+fn footprint_m(o: &ObjectState) -> f32 {
+    match o.shape {
+        ObjectShape::Box { size_m } => (size_m[0].hypot(size_m[1]) / 2.0) as f32,
+        ObjectShape::Cylinder { radius_m, .. } | ObjectShape::Sphere { radius_m } => {
+            radius_m as f32
+        }
+    }
 }
 
 /// The labels in order of first appearance, each with the stages it occurs at.
@@ -302,12 +308,7 @@ pub fn generate(
 /// The resting groups of the scene's objects (mask id `i + 1` is `objects[i]`, as
 /// [`franka_scene`] numbers them); a held object is in none, so it stays in the gripper.
 fn groups(objects: &[ObjectState]) -> Vec<Group> {
-    let radius = |o: &ObjectState| match o.shape {
-        ObjectShape::Box { size_m } => (size_m[0].hypot(size_m[1]) / 2.0) as f32,
-        ObjectShape::Cylinder { radius_m, .. } | ObjectShape::Sphere { radius_m } => {
-            radius_m as f32
-        }
-    };
+    let radius = footprint_m;
     let centre = |o: &ObjectState| o.pose.position_m.map(|v| v as f32);
     // What each object rests on: the lowest object under its centre, if any.
     let support = |i: usize| -> Option<usize> {
@@ -542,6 +543,21 @@ mod tests {
     #![allow(clippy::unwrap_used)] // test code
 
     use super::*;
+
+    #[test]
+    fn pouring_is_labelled_with_the_container_not_what_is_in_it() {
+        let config = DatasetConfig {
+            task: "Sukiyaki".into(),
+            ..DatasetConfig::default()
+        };
+        let pours: Vec<String> = stages(&config)
+            .unwrap()
+            .iter()
+            .filter(|s| s.label.skill == "pouring")
+            .map(|s| s.label.object.clone())
+            .collect();
+        assert_eq!(pours, ["pot.n.01_1"]);
+    }
 
     #[test]
     fn cook_pasta_stages_are_labelled_with_what_each_step_acts_on() {
