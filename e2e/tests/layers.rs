@@ -16,6 +16,10 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-frontend", &["noir-protocol", "noir-stimulus"]),
     // The ROS backend: impure (tokio, sockets), above the skill library only.
     ("noir-ros", &["noir-robot"]),
+    // ONNX Runtime and images, shared by perception and learning; knows no NOIR crate.
+    ("noir-onnx", &[]),
+    // Learning: encoders over noir-onnx, the retrieval model; below the server's session.
+    ("noir-learn", &["noir-onnx"]),
     (
         "noir-server",
         &[
@@ -24,7 +28,10 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "noir-stimulus",
             "noir-bddl",
             "noir-robot",
+            "noir-ros",
             "noir-session",
+            "noir-onnx",
+            "noir-learn",
         ],
     ),
     (
@@ -34,6 +41,8 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "noir-server",
             "noir-stimulus",
             "noir-frontend",
+            "noir-robot",
+            "noir-ros",
         ],
     ),
 ];
