@@ -55,7 +55,10 @@ pub async fn start(
     if let Some(core) = &roscore {
         core.master_uri().clone_into(&mut ros.master_uri);
     }
-    let kind = make()?.robot();
+    // The first robot built serves the first attempt too: a simulator is not cheap to build.
+    let first = make()?;
+    let kind = first.robot();
+    let mut robot = Some(first);
     ros.robot = kind;
     // 50 ms of robot time, then 50 ms of sleep: about real time, as a robot moves.
     let pacing = Pacing {
@@ -64,7 +67,11 @@ pub async fn start(
     };
     let t0 = Instant::now();
     let controller = loop {
-        match spawn_controller(make()?, &ros, NODE_NAME, pacing).await {
+        let r = match robot.take() {
+            Some(r) => r,
+            None => make()?,
+        };
+        match spawn_controller(r, &ros, NODE_NAME, pacing).await {
             Ok(c) => break c,
             Err(e) => {
                 if t0.elapsed() > Duration::from_secs(20) {
