@@ -32,6 +32,29 @@
 //! epochs = 100
 //! # Seeds the weights' initialisation and the triplet sampling: same seed, same model.
 //! seed = 0
+//!
+//! [learn.points]
+//! # One-shot skill-parameter (point) prediction: a spatial feature map from inside an ONNX
+//! # backbone. Default: EfficientNet-Lite0's `add_92` (the 14×14×80 output of its fourth stage
+//! # at 224×224), exposed as an extra output when the model is loaded (the file is not changed).
+//! model = "../shared/models/efficientnet_lite0.onnx"
+//! input = "input"
+//! output = "add_92"
+//! # "nchw": the output is [1, C, H, W]. "tokens": a ViT's [1, N, C] tokens, the last
+//! # (input_height_px / patch_px) × (input_width_px / patch_px) of them the patch grid (DINOv2
+//! # ViT-B/14: patch_px = 14, the class and register tokens come first and are skipped).
+//! layout = "nchw"
+//! patch_px = 14
+//! input_width_px = 224
+//! input_height_px = 224
+//! mean = [127.0, 127.0, 127.0]
+//! std = [128.0, 128.0, 128.0]
+//! onnxruntime = "/opt/onnxruntime/lib/libonnxruntime.so"
+//! intra_threads = 1
+//! # The remembered window: window_cells × window_cells feature vectors around the point (odd).
+//! window_cells = 3
+//! # Refine the best cell by a parabola through its neighbours' scores (sub-cell precision).
+//! refine = true
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -49,6 +72,7 @@ pub const EFFICIENTNET_LITE0_FILE: &str = "efficientnet_lite0.onnx";
 pub struct LearnConfig {
     pub encoder: EncoderConfig,
     pub retrieval: RetrievalConfig,
+    pub points: PointsConfig,
 }
 
 impl LearnConfig {
@@ -72,7 +96,8 @@ impl LearnConfig {
 
     pub fn validate(&self) -> Result<(), LearnError> {
         self.encoder.validate()?;
-        self.retrieval.validate()
+        self.retrieval.validate()?;
+        self.points.validate()
     }
 }
 
@@ -238,6 +263,132 @@ impl RetrievalConfig {
     }
 }
 
+/// The default point backbone's feature map: EfficientNet-Lite0's fourth stage, 14×14×80 at a
+/// 224×224 input (measured against the 28×28 `add_57` and the 14×14×112 `add_127`:
+/// docs/learning.md).
+pub const DEFAULT_POINTS_OUTPUT: &str = "add_92";
+
+/// How a feature map output is laid out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MapLayout {
+    /// `[1, C, H, W]` (a convolutional stage).
+    Nchw,
+    /// `[1, N, C]` tokens of a ViT; the last `H * W` are the patch grid, row-major.
+    Tokens,
+}
+
+/// `[learn.points]`: the backbone whose spatial feature map the one-shot point predictor
+/// matches, and the matching's window.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PointsConfig {
+    /// The ONNX file; `None`: [`EFFICIENTNET_LITE0_FILE`] in [`noir_onnx::models_dir`].
+    pub model: Option<PathBuf>,
+    /// The image input's name; `None`: the model's only input.
+    pub input: Option<String>,
+    /// The tensor holding the feature map: a graph output, or any node's output (it is added to
+    /// the graph's outputs when the model is loaded).
+    pub output: String,
+    pub layout: MapLayout,
+    /// A ViT's patch side in input pixels (`layout = "tokens"` only).
+    pub patch_px: usize,
+    pub input_width_px: usize,
+    pub input_height_px: usize,
+    /// Per channel (R, G, B) in 8-bit units: the model's input is `(v - mean) / std`.
+    pub mean: [f32; 3],
+    pub std: [f32; 3],
+    /// `libonnxruntime.so`, the last place `noir_onnx::runtime::locate` looks.
+    pub onnxruntime: Option<PathBuf>,
+    pub intra_threads: usize,
+    /// The remembered window's side in cells (odd; the paper: 3).
+    pub window_cells: usize,
+    /// Refine the best cell to sub-cell precision (a parabola through the neighbours' scores).
+    pub refine: bool,
+}
+
+impl Default for PointsConfig {
+    fn default() -> Self {
+        Self {
+            model: None,
+            input: None,
+            output: DEFAULT_POINTS_OUTPUT.into(),
+            layout: MapLayout::Nchw,
+            patch_px: 14,
+            input_width_px: 224,
+            input_height_px: 224,
+            mean: [127.0; 3],
+            std: [128.0; 3],
+            onnxruntime: None,
+            intra_threads: 1,
+            window_cells: 3,
+            refine: true,
+        }
+    }
+}
+
+impl PointsConfig {
+    pub fn validate(&self) -> Result<(), LearnError> {
+        if self.output.is_empty() {
+            return bad(
+                "learn.points.output",
+                "must name a tensor of the model".into(),
+            );
+        }
+        if self.input.as_deref() == Some("") {
+            return bad(
+                "learn.points.input",
+                "is empty; leave it out to use the model's only input".into(),
+            );
+        }
+        for (key, side) in [
+            ("learn.points.input_width_px", self.input_width_px),
+            ("learn.points.input_height_px", self.input_height_px),
+        ] {
+            if !(1..=4096).contains(&side) {
+                return bad(key, format!("{side} is not in [1, 4096]"));
+            }
+        }
+        if self.layout == MapLayout::Tokens
+            && (self.patch_px == 0
+                || self.input_width_px % self.patch_px != 0
+                || self.input_height_px % self.patch_px != 0)
+        {
+            return bad(
+                "learn.points.patch_px",
+                format!(
+                    "{} does not divide the input {}×{} (layout = \"tokens\")",
+                    self.patch_px, self.input_width_px, self.input_height_px
+                ),
+            );
+        }
+        if let Some(m) = self.mean.iter().find(|m| !m.is_finite()) {
+            return bad("learn.points.mean", format!("{m} is not a finite number"));
+        }
+        if let Some(s) = self.std.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            return bad("learn.points.std", format!("{s} is not a positive number"));
+        }
+        if self.intra_threads == 0 {
+            return bad("learn.points.intra_threads", "must be at least 1".into());
+        }
+        if self.window_cells % 2 == 0 || self.window_cells > 15 {
+            return bad(
+                "learn.points.window_cells",
+                format!("{} is not odd and in [1, 15]", self.window_cells),
+            );
+        }
+        Ok(())
+    }
+
+    /// The model file: the configured one, else [`EFFICIENTNET_LITE0_FILE`] in the models folder.
+    pub fn model_path(&self) -> PathBuf {
+        match &self.model {
+            Some(p) => p.clone(),
+            None => noir_onnx::models_dir().join(EFFICIENTNET_LITE0_FILE),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -275,6 +426,17 @@ mod tests {
             (&[256, 128][..], 64)
         );
         assert_eq!(c.retrieval.epochs, 100);
+        let c = parse(
+            "[learn.points]\nmodel = \"dinov2.onnx\"\noutput = \"last_hidden_state\"\n\
+             layout = \"tokens\"\nmean = [123.675, 116.28, 103.53]\nwindow_cells = 5\n",
+        )
+        .unwrap();
+        assert_eq!(c.points.layout, MapLayout::Tokens);
+        assert_eq!(
+            (c.points.patch_px, c.points.window_cells, c.points.refine),
+            (14, 5, true)
+        );
+        assert_eq!(LearnConfig::default().points.output, DEFAULT_POINTS_OUTPUT);
     }
 
     #[test]
@@ -325,6 +487,26 @@ mod tests {
             let e = err(text);
             assert!(e.contains(&format!("`{key}`")), "{text}: {e}");
         }
+        for (text, key) in [
+            (
+                "[learn.points]\nwindow_cells = 4\n",
+                "learn.points.window_cells",
+            ),
+            (
+                "[learn.points]\nlayout = \"tokens\"\npatch_px = 15\n",
+                "learn.points.patch_px",
+            ),
+            ("[learn.points]\noutput = \"\"\n", "learn.points.output"),
+            (
+                "[learn.points]\nstd = [1.0, 1.0, -1.0]\n",
+                "learn.points.std",
+            ),
+        ] {
+            let e = err(text);
+            assert!(e.contains(&format!("`{key}`")), "{text}: {e}");
+        }
+        let e = err("[learn.points]\nlayout = \"nhwc\"\n");
+        assert!(e.contains("nhwc"), "{e}");
         // No hidden layers is allowed: a linear embedding.
         assert!(parse("[learn.retrieval]\nhidden = []\n").is_ok());
     }

@@ -11,13 +11,16 @@
 //!   of the training set's embeddings; [`RetrievalModel::suggest`] proposes the nearest
 //!   neighbour's label with a distance-based confidence.
 //! - [`store`]: a trained model saved to and loaded from a folder (JSON header + safetensors).
+//! - [`points`]: one-shot skill-parameter prediction (App. 7.2): a remembered point found on a
+//!   new image by matching a window of a backbone's spatial feature map ([`PointPredictor`]).
 //!
-//! Configuration is the `[learn]` table ([`LearnConfig`]): `[learn.encoder]` and
-//! `[learn.retrieval]`. Every failure is a [`LearnError`] naming the file or the key.
+//! Configuration is the `[learn]` table ([`LearnConfig`]): `[learn.encoder]`,
+//! `[learn.retrieval]` and `[learn.points]`. Every failure is a [`LearnError`] naming the file or the key.
 
 pub mod adam;
 pub mod config;
 pub mod encoder;
+pub mod points;
 pub mod retrieval;
 pub mod store;
 
@@ -25,9 +28,10 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
-pub use config::{EncoderConfig, LearnConfig, RetrievalConfig};
+pub use config::{EncoderConfig, LearnConfig, MapLayout, PointsConfig, RetrievalConfig};
 pub use encoder::{Encoder, OnnxEncoder};
 pub use noir_onnx::{OnnxError, RgbImage};
+pub use points::{FeatureMap, OnnxFeatureMaps, PointPrediction, PointPredictor};
 pub use retrieval::{Label, RetrievalModel, Sample, Suggestion, TrainReport};
 
 /// Why learning could not run. Every variant names the file, key or data concerned.
@@ -49,6 +53,14 @@ pub enum LearnError {
     },
     #[error("running the ONNX encoder {path} failed: {source}")]
     Inference { path: PathBuf, source: ort::Error },
+    #[error("ONNX model {path} ({key}): {source}")]
+    ModelGraph {
+        path: PathBuf,
+        key: &'static str,
+        source: noir_onnx::graph::GraphError,
+    },
+    #[error("point prediction: {problem}")]
+    PointMap { problem: String },
     #[error("learn config key `{key}`: {problem}")]
     Config { key: String, problem: String },
     #[error("training set: {problem}")]

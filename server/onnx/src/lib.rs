@@ -7,6 +7,7 @@
 //! is given for the life of the process, so both go through [`runtime::init`], which loads it once
 //! and refuses a second, different library with an error instead of a panic.
 
+pub mod graph;
 pub mod image;
 pub mod runtime;
 
