@@ -170,7 +170,9 @@ enum LearnCommand {
     /// object-skill pair and split), encode it with the frozen encoder, train the retrieval
     /// model on the training split and print its accuracy on each held-out split (base,
     /// position, pose, instance, context) next to a random and a nearest-class-mean baseline
-    /// (Markdown; --json for one JSON object). See docs/learning.md.
+    /// (Markdown; --json for one JSON object), then the one-shot point prediction's pixel
+    /// errors per split next to random, random-on-mask and pixel-similarity baselines. See
+    /// docs/learning.md.
     Eval(LearnEvalArgs),
 }
 
@@ -178,6 +180,9 @@ enum LearnCommand {
 struct LearnEvalArgs {
     #[arg(long)]
     json: bool,
+    /// Only the one-shot point prediction (no retrieval training).
+    #[arg(long)]
+    points_only: bool,
     /// A Franka task in --tasks-dir.
     #[arg(long, default_value = "CookPasta")]
     task: String,
@@ -232,6 +237,15 @@ fn learn_eval(args: &LearnEvalArgs) -> anyhow::Result<()> {
         },
         learn,
     };
+    if args.points_only {
+        let report = noir_server::learning::eval::run_points(&config, |line| eprintln!("{line}"))?;
+        if args.json {
+            println!("{}", serde_json::to_string(&report)?);
+        } else {
+            print!("{}", report.markdown());
+        }
+        return Ok(());
+    }
     let report = noir_server::learning::eval::run(&config, |line| eprintln!("{line}"))?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

@@ -1,7 +1,9 @@
 //! `noir learn eval` end to end, small: CookPasta's dataset rendered by the simulator camera
 //! (3 training and 2 held-out observations per pair and split), encoded by the real
 //! EfficientNet-Lite0 through the real ONNX Runtime, a small retrieval MLP trained for a few
-//! epochs. Without the model, the runtime or a camera the test says "SKIPPED: ..." and what is
+//! epochs; and the one-shot point prediction on its own (2 training and 3 held-out observations
+//! per pair and split), EfficientNet-Lite0's 14×14 stage output against the random baselines.
+//! Without the model, the runtime or a camera the test says "SKIPPED: ..." and what is
 //! missing; under CI (`CI` set) a missing piece fails instead.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
@@ -20,6 +22,69 @@ fn skip(what: &str) {
     eprintln!("SKIPPED: {what}");
 }
 
+/// Why the learning eval cannot run here, if it cannot.
+fn missing(learn: &LearnConfig) -> Option<String> {
+    let model = learn.encoder.model_path();
+    if !model.is_file() {
+        return Some(format!(
+            "the encoder {} is missing (../shared/models beside the repository)",
+            model.display()
+        ));
+    }
+    if let Err(e) = noir_onnx::runtime::locate(None) {
+        return Some(format!("no ONNX Runtime library: {e}"));
+    }
+    if let Err(e) = noir_server::camera::Camera::new(8, 8) {
+        return Some(format!("no camera on this machine: {e}"));
+    }
+    None
+}
+
+#[test]
+fn one_shot_points_beat_random_on_every_split() {
+    let learn = LearnConfig::default();
+    if let Some(why) = missing(&learn) {
+        return skip(&why);
+    }
+    let config = EvalConfig {
+        dataset: DatasetConfig {
+            train_per_label: 2,
+            test_per_label: 3,
+            width_px: 160,
+            height_px: 120,
+            ..DatasetConfig::default()
+        },
+        learn,
+    };
+    let report = eval::run_points(&config, |line| eprintln!("{line}")).unwrap();
+    eprintln!("{}", report.markdown());
+    // Seven stages, each with a position: the knob's two pushes are remembered apart.
+    assert_eq!(report.n_examples, 7);
+    assert_eq!(report.map, [14, 14, 80]);
+    assert_eq!(report.splits.len(), 5);
+    for s in &report.splits {
+        assert_eq!(s.n, 18, "{:?}", s.split);
+        assert!(
+            s.feature.mse_px2 < s.random.mse_px2 / 5.0,
+            "{:?}: feature {:.0} px² vs random {:.0} px² (a fifth of it at most)",
+            s.split,
+            s.feature.mse_px2,
+            s.random.mse_px2
+        );
+    }
+    let json = serde_json::to_value(&report).unwrap();
+    for key in [
+        "random",
+        "random_on_mask",
+        "pixel",
+        "feature_cell",
+        "feature",
+    ] {
+        let v = json["splits"][0][key]["mse_px2"].as_f64().unwrap();
+        assert!(v.is_finite() && v >= 0.0, "{key} = {v}");
+    }
+}
+
 #[test]
 fn retrieval_beats_random_and_every_split_is_reported() {
     let learn = LearnConfig {
@@ -32,18 +97,8 @@ fn retrieval_beats_random_and_every_split_is_reported() {
         },
         ..LearnConfig::default()
     };
-    let model = learn.encoder.model_path();
-    if !model.is_file() {
-        return skip(&format!(
-            "the encoder {} is missing (../shared/models beside the repository)",
-            model.display()
-        ));
-    }
-    if let Err(e) = noir_onnx::runtime::locate(None) {
-        return skip(&format!("no ONNX Runtime library: {e}"));
-    }
-    if let Err(e) = noir_server::camera::Camera::new(8, 8) {
-        return skip(&format!("no camera on this machine: {e}"));
+    if let Some(why) = missing(&learn) {
+        return skip(&why);
     }
     let config = EvalConfig {
         dataset: DatasetConfig {
@@ -76,6 +131,7 @@ fn retrieval_beats_random_and_every_split_is_reported() {
         .map(|s| s["split"].as_str().unwrap())
         .collect();
     assert_eq!(splits, ["base", "position", "pose", "instance", "context"]);
+    assert_eq!(json["points"]["splits"].as_array().unwrap().len(), 5);
     for s in json["splits"].as_array().unwrap() {
         for key in ["n", "random", "classifier", "retrieval", "mean_confidence"] {
             let v = s[key].as_f64().unwrap();

@@ -25,6 +25,15 @@
 //! - `context`: 2–4 distractors (boxes, cylinders and spheres of 2.5–5 cm, random colours) on
 //!   free spots of the table, at least 10 cm from every object.
 //!
+//! Stages whose skill has a position (every CookPasta step: picking, placing, pouring at a
+//! point, pushing from a start point) also keep that point, the skill parameter the participant
+//! would choose, for the one-shot point prediction (App. 7.2). It moves with what it is about:
+//! the label's object (the knob for a push from 13 cm beside it, the pot for a pour), or for
+//! placing (the object is held) the object under the point (the pot for the pasta); a point on
+//! the bare table (putting the pitcher back) stays where it is. Each observation has it
+//! projected to the image ([`Observation::point_px`]) and the pixels of the object it follows
+//! ([`Observation::mask_px`]).
+//!
 //! One seed gives one dataset.
 
 use std::path::PathBuf;
@@ -117,6 +126,12 @@ pub struct Observation {
     pub stage: usize,
     pub label: Label,
     pub image: RgbImage,
+    /// The step's position parameter as seen in this image, `[x_px, y_px]` from the top-left
+    /// corner; `None` for a skill without a position or a point out of view.
+    pub point_px: Option<[f64; 2]>,
+    /// Row-major indices of the pixels of the object the point follows (else the label's
+    /// object): the "random point on the object" baseline draws from them.
+    pub mask_px: Vec<u32>,
 }
 
 /// Why the dataset could not be made.
@@ -147,6 +162,24 @@ pub struct Stage {
     pub label: Label,
     scene: CameraScene,
     groups: Vec<Group>,
+    point: Option<StagePoint>,
+}
+
+/// A stage's skill position and what carries it when the scene is varied.
+#[derive(Debug, Clone)]
+struct StagePoint {
+    point_m: [f32; 3],
+    /// The group and member it moves with (`None`: it stays put).
+    follows: Option<(usize, usize)>,
+    /// The mask of the object it is about.
+    mask_id: u32,
+}
+
+impl Stage {
+    /// The step's position parameter (world frame, m), if its skill has one.
+    pub fn point_m(&self) -> Option<[f32; 3]> {
+        self.point.as_ref().map(|p| p.point_m)
+    }
 }
 
 /// Objects moved together: a root resting on the table and whatever rests on it.
@@ -165,6 +198,8 @@ struct Member {
     mask_id: u32,
     centre_m: [f32; 3],
     half_height_m: f32,
+    /// Its footprint radius, m.
+    radius_m: f32,
 }
 
 /// The stages of `config.task`, in solution order.
@@ -194,12 +229,17 @@ pub fn stages(config: &DatasetConfig) -> Result<Vec<Stage>, DatasetError> {
                     "no object the step acts on (nothing held, nothing near)".into(),
                 )
             })?;
-        let (scene, _) = franka_scene(&sim, &task.scene.table, &mut hulls);
+        let (scene, selectable) = franka_scene(&sim, &task.scene.table, &mut hulls);
+        let groups = groups(&sim.objects());
+        let point = command
+            .position()
+            .map(|(_, p)| stage_point(p, &object, &selectable, &groups));
         out.push(Stage {
             step,
             label: Label::new(object, command.skill().as_str()),
             scene,
-            groups: groups(&sim.objects()),
+            groups,
+            point,
         });
         let status = sim
             .run_skill(command, SKILL_TIMEOUT_S)
@@ -212,6 +252,47 @@ pub fn stages(config: &DatasetConfig) -> Result<Vec<Stage>, DatasetError> {
         }
     }
     Ok(out)
+}
+
+/// Where a step's position `p_m` is and what carries it (see the module docs).
+fn stage_point(
+    p_m: [f64; 3],
+    object: &str,
+    selectable: &[(u32, String, String)],
+    groups: &[Group],
+) -> StagePoint {
+    let point_m = p_m.map(|v| v as f32);
+    let label_mask = selectable
+        .iter()
+        .find(|(_, id, _)| id == object)
+        .map_or(0, |(mask_id, _, _)| *mask_id);
+    let member_of = |mask_id: u32| {
+        groups.iter().enumerate().find_map(|(g, group)| {
+            group
+                .members
+                .iter()
+                .position(|m| m.mask_id == mask_id)
+                .map(|k| (g, k))
+        })
+    };
+    // A held object is in no group: the point is then about the topmost object under it (the
+    // pot, not the stove it stands on).
+    let follows = member_of(label_mask).or_else(|| {
+        groups
+            .iter()
+            .enumerate()
+            .flat_map(|(gi, g)| g.members.iter().enumerate().map(move |(k, m)| ((gi, k), m)))
+            .filter(|(_, m)| {
+                (m.centre_m[0] - point_m[0]).hypot(m.centre_m[1] - point_m[1]) < m.radius_m
+            })
+            .max_by(|a, b| a.1.centre_m[2].total_cmp(&b.1.centre_m[2]))
+            .map(|(at, _)| at)
+    });
+    StagePoint {
+        point_m,
+        follows,
+        mask_id: follows.map_or(label_mask, |(g, k)| groups[g].members[k].mask_id),
+    }
 }
 
 /// What a pouring step pours into: the topmost container whose footprint holds the step's
@@ -291,13 +372,30 @@ pub fn generate(
         for (label, at) in &labels {
             for i in 0..n {
                 let stage = &stages[at[i % at.len()]];
-                let scene = vary(stage, split, &table, &mut rng);
+                let (scene, point_m) = vary(stage, split, &table, &mut rng);
                 let frame = camera.render(&scene)?;
+                let (w, h) = (f64::from(frame.width_px), f64::from(frame.height_px));
+                let point_px = point_m
+                    .and_then(|p| {
+                        let aspect = frame.width_px as f32 / frame.height_px as f32;
+                        scene.view.project(aspect, p.map(f64::from))
+                    })
+                    .map(|[fx, fy]| [fx * w, fy * h])
+                    .filter(|&[x, y]| (0.0..w).contains(&x) && (0.0..h).contains(&y));
+                let mask_px = stage.point.as_ref().map_or_else(Vec::new, |p| {
+                    (0u32..)
+                        .zip(&frame.ids)
+                        .filter(|&(_, &id)| id == p.mask_id)
+                        .map(|(i, _)| i)
+                        .collect()
+                });
                 out.push(Observation {
                     split,
                     stage: stage.step,
                     label: label.clone(),
                     image: RgbImage::new(frame.width_px, frame.height_px, frame.rgb)?,
+                    point_px,
+                    mask_px,
                 });
             }
         }
@@ -333,6 +431,7 @@ fn groups(objects: &[ObjectState]) -> Vec<Group> {
             mask_id: i as u32 + 1,
             centre_m: centre(o),
             half_height_m: o.shape.half_height_m() as f32,
+            radius_m: radius(o),
         };
         match out.iter_mut().find(|(r, _)| *r == root) {
             Some((_, g)) if root == i => g.members.insert(0, member),
@@ -361,14 +460,22 @@ fn sign(rng: &mut ChaCha8Rng) -> f32 {
 const JITTER_M: f32 = 0.01;
 const JITTER_RAD: f32 = 5.0 * std::f32::consts::PI / 180.0;
 
-/// The stage's scene as `split` changes it (see the module docs).
-fn vary(stage: &Stage, split: Split, table: &TableSpec, rng: &mut ChaCha8Rng) -> CameraScene {
+/// The stage's scene as `split` changes it (see the module docs), and where the stage's point
+/// went.
+fn vary(
+    stage: &Stage,
+    split: Split,
+    table: &TableSpec,
+    rng: &mut ChaCha8Rng,
+) -> (CameraScene, Option<[f32; 3]>) {
     let mut scene = stage.scene.clone();
+    let mut point_m = stage.point.as_ref().map(|p| p.point_m);
+    let follows = stage.point.as_ref().and_then(|p| p.follows);
     let [x0, y0] = table.min_m.map(|v| v as f32);
     let [x1, y1] = table.max_m.map(|v| v as f32);
     // Each group's new centre and radius, so later groups keep clear of it.
     let mut placed: Vec<([f32; 2], [f32; 2], f32)> = Vec::new();
-    for group in &stage.groups {
+    for (group_index, group) in stage.groups.iter().enumerate() {
         let [cx, cy, _] = group.centre_m;
         let r = group.radius_m;
         let draw = |rng: &mut ChaCha8Rng| {
@@ -408,7 +515,7 @@ fn vary(stage: &Stage, split: Split, table: &TableSpec, rng: &mut ChaCha8Rng) ->
         }
         let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
         let pivot = Point3::from(group.centre_m);
-        for member in &group.members {
+        for (member_index, member) in group.members.iter().enumerate() {
             let instance = (split == Split::Instance).then(|| {
                 let scale = if rng.next_u32() & 1 == 0 {
                     uniform(rng, 0.7, 0.85)
@@ -417,6 +524,19 @@ fn vary(stage: &Stage, split: Split, table: &TableSpec, rng: &mut ChaCha8Rng) ->
                 };
                 (scale, (rng.next_u32() % 2) as usize + 1)
             });
+            if follows == Some((group_index, member_index))
+                && let Some(p) = point_m.as_mut()
+            {
+                // As the member's items move: scaled about its base, turned, shifted.
+                let mut q = Point3::from(*p);
+                if let Some((scale, _)) = instance {
+                    let [mx, my, mz] = member.centre_m;
+                    let base = Point3::new(mx, my, mz - member.half_height_m);
+                    q = base + (q - base) * scale;
+                }
+                let q = pivot + turn * (q - pivot);
+                *p = [q.x + offset[0], q.y + offset[1], q.z];
+            }
             for item in scene
                 .items
                 .iter_mut()
@@ -439,7 +559,7 @@ fn vary(stage: &Stage, split: Split, table: &TableSpec, rng: &mut ChaCha8Rng) ->
     if split == Split::Context {
         add_distractors(&mut scene, stage, table, rng);
     }
-    scene
+    (scene, point_m)
 }
 
 /// Scale an item of `member` by `scale` about the member's base (its bottom stays put).
@@ -597,6 +717,20 @@ mod tests {
             pour.groups
                 .iter()
                 .all(|g| g.members.iter().all(|m| m.mask_id != 4))
+        );
+        // Every step has a position; each is carried by what the step is about: the knob's
+        // push start by the knob (mask 2), the pour by the pot (3), the pasta's placing by the
+        // pot under it, the pitcher's putting back by nothing (bare table).
+        let carried: Vec<Option<u32>> = stages
+            .iter()
+            .map(|s| {
+                let p = s.point.as_ref().unwrap();
+                p.follows.map(|(g, k)| s.groups[g].members[k].mask_id)
+            })
+            .collect();
+        assert_eq!(
+            carried,
+            [Some(2), Some(4), Some(3), None, Some(5), Some(3), Some(2)]
         );
     }
 }
