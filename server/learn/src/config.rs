@@ -351,8 +351,8 @@ impl PointsConfig {
         }
         if self.layout == MapLayout::Tokens
             && (self.patch_px == 0
-                || self.input_width_px % self.patch_px != 0
-                || self.input_height_px % self.patch_px != 0)
+                || !self.input_width_px.is_multiple_of(self.patch_px)
+                || !self.input_height_px.is_multiple_of(self.patch_px))
         {
             return bad(
                 "learn.points.patch_px",
@@ -371,7 +371,7 @@ impl PointsConfig {
         if self.intra_threads == 0 {
             return bad("learn.points.intra_threads", "must be at least 1".into());
         }
-        if self.window_cells % 2 == 0 || self.window_cells > 15 {
+        if self.window_cells.is_multiple_of(2) || self.window_cells > 15 {
             return bad(
                 "learn.points.window_cells",
                 format!("{} is not odd and in [1, 15]", self.window_cells),

@@ -238,7 +238,7 @@ impl PointPredictor {
         window_cells: usize,
         refine: bool,
     ) -> Result<Self, LearnError> {
-        if window_cells % 2 == 0 {
+        if window_cells.is_multiple_of(2) {
             return map_error(format!("a window of {window_cells} cells is not odd"));
         }
         let (col, row) = map.cell_of(point_px)?;

@@ -334,7 +334,7 @@ mod tests {
         write_len_field(&mut model2, MODEL_GRAPH, &graph);
         write_len_field(&mut model2, 14, b"metadata");
         let edited = add_outputs(&model2, &[&long]).unwrap();
-        assert_eq!(outputs(&edited).unwrap(), [long.clone()]);
+        assert_eq!(outputs(&edited).unwrap(), std::slice::from_ref(&long));
         let tail = fields(&edited, "model").unwrap();
         assert_eq!(tail.len(), 2);
         assert_eq!((tail[1].number, tail[1].payload), (14, &b"metadata"[..]));
