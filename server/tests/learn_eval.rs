@@ -149,7 +149,7 @@ fn a_missing_encoder_is_named_with_what_to_do() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("/nonexistent/encoder.onnx") && stderr.contains("../shared/models"),
+        stderr.contains("/nonexistent/encoder.onnx") && stderr.contains("learn.encoder.model"),
         "{stderr}"
     );
     assert!(
