@@ -12,6 +12,10 @@
 //! bench needs ../shared/models/efficientnet_lite0.onnx, ../shared/data/images/coffee.png and the
 //! ONNX Runtime library from scripts/setup, and says what it skipped otherwise (the retrieval
 //! part alone is still measured).
+//!
+//! Also one one-shot point prediction: matching a remembered 3×3 window over a 14×14×80 map
+//! (EfficientNet-Lite0's `add_92`; synthetic values), and with the backbone's map of coffee.png
+//! when the model is there.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // bench code
 
@@ -19,7 +23,8 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use noir_learn::{
-    Encoder, EncoderConfig, Label, OnnxEncoder, RetrievalConfig, RetrievalModel, RgbImage, Sample,
+    Encoder, EncoderConfig, FeatureMap, Label, OnnxEncoder, OnnxFeatureMaps, PointPredictor,
+    PointsConfig, RetrievalConfig, RetrievalModel, RgbImage, Sample,
 };
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
@@ -116,5 +121,41 @@ fn suggestion(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, suggestion, training);
+fn point(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut map = || {
+        let values = (0..14 * 14 * 80)
+            .map(|_| (rng.next_u32() >> 8) as f32 / (1u32 << 24) as f32)
+            .collect();
+        FeatureMap::from_cells(values, 80, 14, 14, 320, 240).unwrap()
+    };
+    let (train, test) = (map(), map());
+    let predictor = PointPredictor::remember(&train, [160.0, 120.0], 3, true).unwrap();
+    let mut group = c.benchmark_group("one-shot point");
+    group.bench_function("predict on a 14x14x80 map, 3x3 window", |b| {
+        b.iter(|| predictor.predict(black_box(&test)).unwrap())
+    });
+    let image = noir_onnx::workspace_root().join("../shared/data/images/coffee.png");
+    match (
+        OnnxFeatureMaps::open(&PointsConfig::default()),
+        RgbImage::read_png(&image),
+    ) {
+        (Ok(mut maps), Ok(image)) => {
+            let remembered = maps.map(&image).unwrap();
+            let predictor = PointPredictor::remember(&remembered, [300.0, 200.0], 3, true).unwrap();
+            group.bench_function("map coffee.png (add_92) and predict", |b| {
+                b.iter(|| {
+                    predictor
+                        .predict(&maps.map(black_box(&image)).unwrap())
+                        .unwrap()
+                })
+            });
+        }
+        (Err(e), _) => eprintln!("SKIPPED the backbone's map: {e}"),
+        (_, Err(e)) => eprintln!("SKIPPED the backbone's map: {e}"),
+    }
+    group.finish();
+}
+
+criterion_group!(benches, suggestion, training, point);
 criterion_main!(benches);
