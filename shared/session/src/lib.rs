@@ -57,6 +57,19 @@ pub enum Proposal {
     Object { object_id: String },
     Skill { skill: String },
     Param { name: String, value: ParamValue },
+    /// What the robot learned this person tends to do here: an object and a skill at once,
+    /// put to the participant instead of the SSVEP and MI decisions.
+    Suggestion { object_id: String, skill: String },
+}
+
+/// What the robot's learning proposes for this round (the server's suggestion, from what this
+/// person chose in similar scenes before).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Suggested {
+    pub object_id: String,
+    pub skill: String,
+    /// In [0, 1], as the learner rates it (the server only sends confident ones).
+    pub confidence: f64,
 }
 
 /// The loop's stage.
@@ -88,6 +101,11 @@ pub enum Event {
     /// The SSVEP decoder's ranking of the objects (indices into the scene's objects, best first).
     ObjectsRanked {
         ranked: Vec<usize>,
+    },
+    /// The learner's answer to [`Command::Suggest`]: a proposal, or none (then the round is
+    /// decoded as usual).
+    Suggestion {
+        suggested: Option<Suggested>,
     },
     /// The MI decoder's ranking of the offered skills (indices into the offer, best first).
     SkillsRanked {
@@ -145,6 +163,9 @@ pub enum SkillOutcome {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "command", rename_all = "snake_case")]
 pub enum Command {
+    /// Ask the learner whether it has a confident (object, skill) for the scene now (one of
+    /// `objects`, the scene's selectable objects); answered by [`Event::Suggestion`].
+    Suggest { objects: Vec<ObjectChoice> },
     /// Flicker the objects (a page of the scene's) and decode which one the participant
     /// attends.
     DecodeObject { objects: Vec<ObjectChoice> },
@@ -234,6 +255,9 @@ pub struct LoopConfig {
     /// in pages of this many: a round whose every proposal was rejected moves on to the next
     /// page (after the last, the first again).
     pub targets: usize,
+    /// Each round first asks the learner for a suggestion ([`Command::Suggest`]); a rejected
+    /// one is not asked again that round.
+    pub suggestions: bool,
 }
 
 impl Default for LoopConfig {
@@ -241,6 +265,7 @@ impl Default for LoopConfig {
         Self {
             max_alternatives: 2,
             targets: 4,
+            suggestions: false,
         }
     }
 }
@@ -257,6 +282,8 @@ enum Decision {
     Object,
     Skill,
     Param,
+    /// The learner's (object, skill): indices into the page offered and its object's skills.
+    Suggestion { object: usize, skill: usize },
 }
 
 /// The loop.
@@ -277,6 +304,10 @@ pub struct Session {
     /// The decision being confirmed: its ranking and which entry is proposed.
     decision: Option<(Decision, Vec<usize>, usize)>,
     pending_value: Option<ParamValue>,
+    /// This round may still ask the learner (it has not, or its answer was lost to a pause).
+    may_suggest: bool,
+    /// A [`Command::Suggest`] is waiting for its answer.
+    awaiting_suggestion: bool,
     n_skills_run: u32,
     records: Vec<Record>,
 }
@@ -305,6 +336,8 @@ impl Session {
             param_values: Vec::new(),
             decision: None,
             pending_value: None,
+            may_suggest: false,
+            awaiting_suggestion: false,
             n_skills_run: 0,
             records: Vec::new(),
         })
@@ -367,7 +400,12 @@ impl Session {
             (_, Event::Start { objects }) => {
                 self.scene_objects = objects;
                 self.page = 0;
+                self.may_suggest = true;
                 self.begin_what(t_us)
+            }
+            (Stage::What, Event::Suggestion { suggested }) if self.awaiting_suggestion => {
+                self.awaiting_suggestion = false;
+                self.on_suggestion(t_us, suggested, catalog)
             }
             (Stage::What, Event::ObjectsRanked { ranked }) => {
                 self.propose(t_us, Decision::Object, ranked, 0, false)
@@ -426,6 +464,7 @@ impl Session {
                 } else {
                     self.scene_objects = objects;
                     self.page = 0;
+                    self.may_suggest = true;
                     self.begin_what(t_us)
                 }
             }
@@ -443,11 +482,19 @@ impl Session {
         self.param_values.clear();
         self.decision = None;
         self.pending_value = None;
+        self.awaiting_suggestion = false;
         self.page %= self.n_pages();
         let first = (self.page * self.config.targets).min(self.scene_objects.len());
         let last = (first + self.config.targets).min(self.scene_objects.len());
         self.objects = self.scene_objects[first..last].to_vec();
         self.enter(t_us, Stage::What);
+        if self.config.suggestions && std::mem::take(&mut self.may_suggest) {
+            // The page stays offered meanwhile, so an experimenter's override indexes it.
+            self.awaiting_suggestion = true;
+            return vec![Command::Suggest {
+                objects: self.scene_objects.clone(),
+            }];
+        }
         vec![Command::DecodeObject {
             objects: self.objects.clone(),
         }]
@@ -521,6 +568,7 @@ impl Session {
                 Some(ParamKind::Position { .. }) => 1,
                 None => 0,
             },
+            Decision::Suggestion { .. } => 1,
         }
     }
 
@@ -543,6 +591,10 @@ impl Session {
                     value,
                 })
             }
+            Decision::Suggestion { object, skill } => Some(Proposal::Suggestion {
+                object_id: self.objects.get(*object)?.object_id.clone(),
+                skill: self.skills.get(*skill)?.skill.clone(),
+            }),
         }
     }
 
@@ -576,10 +628,13 @@ impl Session {
             if at + 1 < self.config.max_alternatives.min(ranked.len()) {
                 return self.propose(t_us, decision, ranked, at + 1, false);
             }
-            if decision == Decision::Object {
+            match decision {
                 // None of this page's candidates: the next page (the wanted object may be
                 // there).
-                self.page += 1;
+                Decision::Object => self.page += 1,
+                // Decoded as usual from the first page.
+                Decision::Suggestion { .. } => self.page = 0,
+                _ => {}
             }
             return self.redecide(t_us, &decision);
         }
@@ -607,6 +662,12 @@ impl Session {
                 self.param_values.clear();
                 self.begin_param(t_us)
             }
+            Decision::Suggestion { object, skill } => {
+                self.object = Some(object);
+                self.skill = Some(skill);
+                self.param_values.clear();
+                self.begin_param(t_us)
+            }
             Decision::Param => {
                 let Some(param) = self.current_param().cloned() else {
                     return self.begin_what(t_us);
@@ -627,13 +688,49 @@ impl Session {
     /// The decision could not be settled from this ranking: decode it again.
     fn redecide(&mut self, t_us: i64, decision: &Decision) -> Vec<Command> {
         match decision {
-            Decision::Object => self.begin_what(t_us),
+            Decision::Object | Decision::Suggestion { .. } => self.begin_what(t_us),
             Decision::Skill => self.begin_how(t_us),
             Decision::Param => {
                 self.pending_value = None;
                 self.begin_param(t_us)
             }
         }
+    }
+
+    /// The learner's answer: a suggestion of an object on offer and a skill the catalog has
+    /// for it now is put to the participant's confirmation; anything else (none, an object
+    /// not in the scene, a skill it does not offer) is decoded as usual.
+    fn on_suggestion(
+        &mut self,
+        t_us: i64,
+        suggested: Option<Suggested>,
+        catalog: &dyn SkillCatalog,
+    ) -> Vec<Command> {
+        let found = suggested.and_then(|s| {
+            let at = self
+                .scene_objects
+                .iter()
+                .position(|o| o.object_id == s.object_id)?;
+            let mut skills = catalog.skills_for(&s.object_id);
+            skills.truncate(MAX_SKILLS);
+            let skill = skills.iter().position(|k| k.skill == s.skill)?;
+            Some((at, skills, skill))
+        });
+        let Some((at, skills, skill)) = found else {
+            return self.begin_what(t_us);
+        };
+        // The suggested object's page is the one offered: the decisions index it.
+        let targets = self.config.targets;
+        self.page = at / targets;
+        let first = self.page * targets;
+        let last = (first + targets).min(self.scene_objects.len());
+        self.objects = self.scene_objects[first..last].to_vec();
+        self.skills = skills;
+        let decision = Decision::Suggestion {
+            object: at - first,
+            skill,
+        };
+        self.propose(t_us, decision, vec![0], 0, false)
     }
 
     fn begin_how(&mut self, t_us: i64) -> Vec<Command> {
@@ -695,8 +792,14 @@ impl Session {
             .unwrap_or_default()
     }
 
-    /// A stage restarted after a pause: decode again from scratch.
+    /// A stage restarted after a pause: decode again from scratch (a suggestion that was
+    /// waiting for its answer or its confirmation is asked for again).
     fn restart_stage(&mut self, t_us: i64) -> Vec<Command> {
+        if self.awaiting_suggestion
+            || matches!(self.decision, Some((Decision::Suggestion { .. }, _, _)))
+        {
+            self.may_suggest = true;
+        }
         match self.stage {
             Stage::What | Stage::Confirm if self.object.is_none() => self.begin_what(t_us),
             Stage::How => self.begin_how(t_us),

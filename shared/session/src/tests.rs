@@ -342,6 +342,7 @@ fn a_scene_with_more_objects_than_targets_is_offered_page_by_page() {
     let mut s = Session::new(LoopConfig {
         max_alternatives: 2,
         targets: 2,
+        suggestions: false,
     })
     .unwrap();
     let ids = |c: &[Command]| match c {
@@ -408,6 +409,7 @@ fn a_scene_with_more_objects_than_targets_is_offered_page_by_page() {
     let mut s = Session::new(LoopConfig {
         max_alternatives: 1,
         targets: 2,
+        suggestions: false,
     })
     .unwrap();
     run(
@@ -510,4 +512,153 @@ fn the_task_finishes_when_the_goal_holds() {
     // Records serialize for the recording.
     let json = serde_json::to_string(&s.take_records()).unwrap();
     assert!(json.contains("\"record\":\"goal_checked\""), "{json}");
+}
+
+fn suggesting(targets: usize) -> Session {
+    Session::new(LoopConfig {
+        targets,
+        suggestions: true,
+        ..LoopConfig::default()
+    })
+    .unwrap()
+}
+
+fn suggested(object_id: &str, skill: &str) -> Event {
+    Event::Suggestion {
+        suggested: Some(Suggested {
+            object_id: object_id.into(),
+            skill: skill.into(),
+            confidence: 0.9,
+        }),
+    }
+}
+
+#[test]
+fn an_accepted_suggestion_skips_the_what_and_how_decisions() {
+    let mut s = suggesting(4);
+    let c = run(&mut s, 0, Event::Start { objects: objects() });
+    assert_eq!(
+        c,
+        [Command::Suggest {
+            objects: objects()
+        }]
+    );
+    assert_eq!(s.stage(), Stage::What);
+    let proposal = Proposal::Suggestion {
+        object_id: "mug".into(),
+        skill: "push".into(),
+    };
+    let c = run(&mut s, 1, suggested("mug", "push"));
+    assert_eq!(
+        c,
+        [Command::Confirm {
+            proposal: proposal.clone()
+        }]
+    );
+    // Confirmed: straight to push's parameter, then the skill.
+    let c = accept(&mut s, 2);
+    assert!(
+        matches!(&c[..], [Command::ChoosePosition { param, .. }] if param == "start"),
+        "{c:?}"
+    );
+    run(
+        &mut s,
+        3,
+        Event::PositionChosen {
+            position: [0.4, 0.1, 0.2],
+        },
+    );
+    let c = accept(&mut s, 4);
+    assert!(
+        matches!(&c[..], [Command::RunSkill { object_id, skill, .. }] if object_id == "mug" && skill == "push"),
+        "{c:?}"
+    );
+    let records = s.take_records();
+    assert!(records.iter().any(|r| r.what
+        == RecordKind::Confirmed {
+            proposal: proposal.clone(),
+            by_experimenter: false
+        }));
+    // The next round asks again.
+    run(
+        &mut s,
+        5,
+        Event::SkillFinished {
+            outcome: SkillOutcome::Completed,
+        },
+    );
+    let c = run(
+        &mut s,
+        6,
+        Event::GoalChecked {
+            satisfied: false,
+            objects: objects(),
+        },
+    );
+    assert!(matches!(&c[..], [Command::Suggest { .. }]), "{c:?}");
+}
+
+#[test]
+fn a_rejected_or_unusable_suggestion_is_decoded_as_usual() {
+    let decode = Command::DecodeObject { objects: objects() };
+    // Rejected by a clench: decoded, and not suggested again this round.
+    let mut s = suggesting(4);
+    run(&mut s, 0, Event::Start { objects: objects() });
+    run(&mut s, 1, suggested("sponge", "wipe"));
+    let c = run(&mut s, 2, Event::Confirmation { clenched: true });
+    assert_eq!(c, std::slice::from_ref(&decode));
+    assert!(s.take_records().iter().any(|r| matches!(
+        &r.what,
+        RecordKind::Rejected {
+            proposal: Proposal::Suggestion { .. },
+            ..
+        }
+    )));
+    run(&mut s, 3, Event::ObjectsRanked { ranked: vec![2] });
+    // The table has no skill: chosen again, by decoding, not by asking the learner.
+    let c = accept(&mut s, 4);
+    assert_eq!(c, std::slice::from_ref(&decode));
+    // No suggestion, an object not in the scene, a skill the object does not offer now: decoded.
+    for answer in [
+        Event::Suggestion { suggested: None },
+        suggested("kettle", "pick"),
+        suggested("sponge", "pick"),
+    ] {
+        let mut s = suggesting(4);
+        run(&mut s, 0, Event::Start { objects: objects() });
+        assert_eq!(run(&mut s, 1, answer), std::slice::from_ref(&decode));
+    }
+    // An answer nobody asked for is ignored.
+    let mut s = suggesting(4);
+    run(&mut s, 0, Event::Start { objects: objects() });
+    run(&mut s, 1, Event::Suggestion { suggested: None });
+    assert!(run(&mut s, 2, suggested("mug", "pick")).is_empty());
+}
+
+#[test]
+fn a_suggestion_on_a_later_page_offers_that_page_and_a_pause_asks_again() {
+    let mut s = suggesting(2);
+    run(&mut s, 0, Event::Start { objects: objects() });
+    let c = run(&mut s, 1, suggested("table", "none"));
+    assert_eq!(
+        c,
+        [Command::DecodeObject {
+            objects: objects()[..2].to_vec()
+        }]
+    );
+    let mut s = suggesting(1);
+    run(&mut s, 0, Event::Start { objects: objects() });
+    run(&mut s, 1, suggested("sponge", "wipe"));
+    assert_eq!(s.object_page(), (1, 3));
+    // Paused while it waits for confirmation: never executed unconfirmed; asked again.
+    run(&mut s, 2, Event::Pause);
+    let c = run(&mut s, 3, Event::Resume);
+    assert!(matches!(&c[..], [Command::Suggest { .. }]), "{c:?}");
+    // The experimenter accepts it for the participant.
+    run(&mut s, 4, suggested("sponge", "wipe"));
+    let c = run(&mut s, 5, Event::Override { index: 0 });
+    assert!(
+        matches!(&c[..], [Command::ChoosePosition { param, .. }] if param == "start"),
+        "{c:?}"
+    );
 }
