@@ -33,6 +33,9 @@ pub struct Config {
     /// `[robot]`: what runs the session's skills.
     #[serde(default)]
     pub robot: RobotSection,
+    /// `[learn]`: the image encoder (and the retrieval model of `noir learn`).
+    #[serde(default)]
+    pub learn: noir_learn::LearnConfig,
 }
 
 /// `[robot]`: the task's simulator, or a lab's robot through ROS with the simulator as its
@@ -120,6 +123,26 @@ pub struct SessionConfig {
     pub review_calibration: bool,
     /// `[session.dynamic_stopping]`: end the "what" flicker once its decision is confident.
     pub dynamic_stopping: DynamicStoppingConfig,
+    /// `[session.learning]`: remember the participant's choices and propose them.
+    pub learning: LearningConfig,
+}
+
+/// `[session.learning]`: the session remembers each skill the participant runs (the scene's
+/// image features, the object, the skill, the chosen positions; `models_dir/PARTICIPANT/habits/`)
+/// and, when a new scene is clearly nearest to one they chose in, proposes that object and
+/// skill at once for them only to confirm, with the cursor starting where they put it.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LearningConfig {
+    pub enabled: bool,
+    /// Propose only at or above this confidence, in [0, 1].
+    pub min_confidence: f64,
+    /// The confidence is (distance to the nearest other choice − to the nearest) / `margin`,
+    /// in cosine distance of the encoder's features, clamped to [0, 1].
+    pub margin: f64,
+    /// A scene farther than this from every remembered one is new: nothing is proposed (it
+    /// also caps the "nearest other choice" when there is only one).
+    pub max_distance: f64,
 }
 
 /// SSVEP dynamic stopping of the "what" flicker: decoded every `step_s` once `min_window_s`
@@ -467,6 +490,20 @@ impl SessionConfig {
                 ));
             }
         }
+        let l = &self.learning;
+        let key = |k: &str| format!("session.learning.{k}");
+        for (k, v, range) in [
+            ("min_confidence", l.min_confidence, 0.0..=1.0),
+            ("margin", l.margin, 1e-6..=2.0),
+            ("max_distance", l.max_distance, 1e-6..=2.0),
+        ] {
+            if !range.contains(&v) {
+                return Err((
+                    key(k),
+                    format!("{v} is outside {}..={}", range.start(), range.end()),
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -551,6 +588,11 @@ impl Config {
         self.session
             .validate()
             .map_err(|(key, problem)| bad(&key, problem))?;
+        match self.learn.validate() {
+            Err(noir_learn::LearnError::Config { key, problem }) => return Err(bad(&key, problem)),
+            Err(e) => return Err(bad("learn", e.to_string())),
+            Ok(()) => {}
+        }
         if self.robot.backend == RobotBackendKind::Ros {
             match self.robot.ros.check() {
                 Err(noir_ros::RosError::Config { field, reason }) => {

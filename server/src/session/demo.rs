@@ -412,7 +412,8 @@ async fn session(
         Some(script),
     )?
     .with_robot(robot)?
-    .with_journal(journal)?;
+    .with_journal(journal)?
+    .with_habits(super::open_habits(config, opts.participant.name()))?;
     let (log, result) = runner.run().await;
     Ok((log, result.err().map(|e| e.to_string())))
 }

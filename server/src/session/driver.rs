@@ -20,14 +20,16 @@ use noir_robot::skills::{RobotKind, Workspace};
 use noir_robot::tiago::TiagoConfig;
 use noir_robot::{FrankaSim, TiagoSim, Twinned};
 use noir_ros::{RosBackend, Transport};
+use noir_learn::RgbImage;
 use noir_session::{
     Command, Event, LoopConfig, ObjectChoice, ParamValue, Proposal, Record, RecordKind, Session,
-    SkillCatalog, SkillOutcome, Stage,
+    SkillCatalog, SkillOutcome, Stage, Suggested,
 };
 use noir_stimulus::schedule;
 use serde::Serialize;
 
 use super::catalog::{self, FrankaCatalog, TiagoCatalog};
+use super::habits::{ChosenPosition, Habits, SceneFeatures};
 use super::models::{Models, pick_rows, wait_for_eeg};
 use super::participant::{self, Script, Want};
 use crate::camera::View;
@@ -133,6 +135,65 @@ pub struct SessionLog {
     pub eeg_source: String,
     /// What ran the skills: the simulator, or a ROS robot with the simulator as its twin.
     pub robot: String,
+    /// What the robot's learning proposed and how each round was decided.
+    pub learning: LearningLog,
+}
+
+/// The session's learning: whether it ran, and every round (one object-and-skill decision and
+/// the skill it started) and cursor run, for the report's with / without learning measures.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct LearningLog {
+    /// "off: ..." or what compared the scenes and how much was remembered at the start.
+    pub status: String,
+    pub rounds: Vec<RoundRecord>,
+    pub cursors: Vec<CursorRecord>,
+}
+
+/// One round: from its start (the learner asked, or the first flicker) until the skill was
+/// chosen and then run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RoundRecord {
+    pub start_us: i64,
+    /// When the object and skill were both confirmed (`None`: the round never got there).
+    pub selected_us: Option<i64>,
+    pub object_id: Option<String>,
+    pub skill: Option<String>,
+    /// What the learner proposed, and whether it was accepted.
+    pub suggested: Option<Suggested>,
+    pub accepted: bool,
+    /// The skill's outcome ("completed", "interrupted", "failed: ...").
+    pub outcome: String,
+}
+
+/// One cursor run for a position parameter.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CursorRecord {
+    pub param: String,
+    /// The cursor started where the participant put it last time (learned), not at the
+    /// skill's default.
+    pub learned_start: bool,
+    /// Image fractions (x, y) and height fraction (z), at the start and where it settled.
+    pub start: [f64; 3],
+    pub end: [f64; 3],
+    pub n_steps: usize,
+}
+
+impl CursorRecord {
+    /// How far the cursor was moved: the image-plane distance plus the height's, in fractions
+    /// of the image and of the workspace height.
+    pub fn distance(&self) -> f64 {
+        let dx = self.end[0] - self.start[0];
+        let dy = self.end[1] - self.start[1];
+        (dx * dx + dy * dy).sqrt() + (self.end[2] - self.start[2]).abs()
+    }
+}
+
+/// The round being decided or run, as the driver follows it.
+#[derive(Debug)]
+struct Round {
+    record: RoundRecord,
+    scene: Option<(SceneFeatures, axum::body::Bytes)>,
+    positions: Vec<ChosenPosition>,
 }
 
 impl SessionLog {
@@ -151,6 +212,7 @@ impl SessionLog {
             models,
             eeg_source: String::new(),
             robot: String::new(),
+            learning: LearningLog::default(),
         }
     }
 }
@@ -239,6 +301,9 @@ pub struct Runner {
     /// Where completed steps are journalled, and how many an earlier run had completed.
     journal: Option<std::path::PathBuf>,
     step_offset: usize,
+    /// The participant's habits (`None`: learning is off, `log.learning.status` says why).
+    habits: Option<Habits>,
+    round: Option<Round>,
 }
 
 impl std::fmt::Debug for Runner {
@@ -262,6 +327,9 @@ fn describe(proposal: &Proposal) -> String {
     match proposal {
         Proposal::Object { object_id } => format!("object {}", short(object_id)),
         Proposal::Skill { skill } => format!("skill {skill}"),
+        Proposal::Suggestion { object_id, skill } => {
+            format!("suggested: {} the {}", skill_label(skill), short(object_id))
+        }
         Proposal::Param { name, value } => match value {
             ParamValue::Position(p) => {
                 format!("{name} ({:.2}, {:.2}, {:.2}) m", p[0], p[1], p[2])
@@ -304,7 +372,7 @@ impl Choice {
                         value: ParamValue::Choice(i),
                         ..
                     } => Some(*i),
-                    Proposal::Param { .. } => None,
+                    Proposal::Param { .. } | Proposal::Suggestion { .. } => None,
                 };
                 let before = self.shown.clone();
                 match (&mut self.shown, proposed) {
@@ -316,6 +384,7 @@ impl Choice {
             }
             Command::InterruptRobot => return false,
             Command::ChoosePosition { .. }
+            | Command::Suggest { .. }
             | Command::RunSkill { .. }
             | Command::CheckGoal
             | Command::Finished => {
@@ -469,6 +538,8 @@ impl Runner {
             max_alternatives: cfg.max_alternatives,
             // One object per flicker frequency; more are offered page by page.
             targets: cfg.freqs_hz.len(),
+            // Until `with_habits` gives it the learner.
+            suggestions: false,
         })
         .map_err(|e| fail(e.to_string()))?;
         let summary = ModelSummary::of(&models).with_ssvep(&models, cfg.ssvep_method);
@@ -524,6 +595,8 @@ impl Runner {
             choice: Choice::default(),
             journal: None,
             step_offset: 0,
+            habits: None,
+            round: None,
         })
     }
 
@@ -551,6 +624,39 @@ impl Runner {
         self.info(format!("session: robot: {}", self.log.robot));
         self.robot = Arc::clone(&twinned) as Arc<Mutex<dyn RobotBackend + Send>>;
         self.ros = Some(twinned);
+        Ok(self)
+    }
+
+    /// Learn the participant's habits and propose them (`Err`: learning is off, for the reason
+    /// given, which the log and the report show).
+    pub fn with_habits(mut self, habits: Result<Habits, String>) -> Result<Self, SessionFailure> {
+        match habits {
+            Ok(h) => {
+                self.log.learning.status = format!(
+                    "on: {} remembered choices, scenes compared by {}",
+                    h.memory().len(),
+                    h.encoder_name()
+                );
+                self.session = Session::new(LoopConfig {
+                    max_alternatives: self.cfg.max_alternatives,
+                    targets: self.cfg.freqs_hz.len(),
+                    suggestions: true,
+                })
+                .map_err(|e| SessionFailure::Task {
+                    task: self.task.name.clone(),
+                    reason: e.to_string(),
+                })?;
+                self.habits = Some(h);
+            }
+            Err(why) => {
+                self.log.learning.status = format!("off: {why}");
+                if self.cfg.learning.enabled {
+                    self.hub
+                        .log(LogLevel::Warn, format!("session learning is off: {why}"));
+                }
+            }
+        }
+        self.info(format!("session learning: {}", self.log.learning.status));
         Ok(self)
     }
 
@@ -661,6 +767,7 @@ impl Runner {
             if let Ok(json) = serde_json::to_string(&r) {
                 self.live.recorder().marker(SESSION_STREAM, r.t_us, &json);
             }
+            self.follow_round(&r);
             if r.what == RecordKind::StageEntered {
                 self.status.stage = serde_json::to_value(r.stage)
                     .ok()
@@ -675,6 +782,162 @@ impl Runner {
         }
         if changed {
             self.publish();
+        }
+    }
+
+    /// Note in the round what the loop decided.
+    fn follow_round(&mut self, r: &Record) {
+        let Some(round) = self.round.as_mut() else {
+            return;
+        };
+        let RecordKind::Confirmed { proposal, .. } = &r.what else {
+            return;
+        };
+        let rec = &mut round.record;
+        match proposal {
+            Proposal::Object { object_id } => rec.object_id = Some(object_id.clone()),
+            Proposal::Skill { skill } => {
+                rec.skill = Some(skill.clone());
+                rec.selected_us = Some(r.t_us);
+            }
+            Proposal::Suggestion { object_id, skill } => {
+                rec.object_id = Some(object_id.clone());
+                rec.skill = Some(skill.clone());
+                rec.selected_us = Some(r.t_us);
+                rec.accepted = true;
+            }
+            Proposal::Param {
+                name,
+                value: ParamValue::Position(p),
+            } => round.positions.push(ChosenPosition {
+                param: name.clone(),
+                position_m: *p,
+            }),
+            Proposal::Param { .. } => {}
+        }
+    }
+
+    /// A round begins (the learner asked, or the first flicker): its scene's features, when
+    /// learning.
+    fn begin_round(&mut self) {
+        let start_us = self.now();
+        let scene = self.habits.as_mut().and_then(|habits| {
+            let png = self
+                .stimulus
+                .current_scene()
+                .and_then(|info| self.stimulus.scene_png(info.scene_id))?;
+            let encoded = RgbImage::decode_png(&png, std::path::Path::new("the current scene"))
+                .map_err(|e| e.to_string())
+                .and_then(|image| habits.encode(&image).map_err(|e| e.to_string()));
+            match encoded {
+                Ok(features) => Some((features, png)),
+                Err(e) => {
+                    self.hub.log(
+                        LogLevel::Warn,
+                        format!("session learning: the scene could not be encoded: {e}"),
+                    );
+                    None
+                }
+            }
+        });
+        self.round = Some(Round {
+            record: RoundRecord {
+                start_us,
+                selected_us: None,
+                object_id: None,
+                skill: None,
+                suggested: None,
+                accepted: false,
+                outcome: String::new(),
+            },
+            scene,
+            positions: Vec::new(),
+        });
+    }
+
+    /// The learner's proposal for this round's scene.
+    fn suggest(&mut self, objects: &[ObjectChoice]) -> Event {
+        let offered: Vec<String> = objects.iter().map(|o| o.object_id.clone()).collect();
+        let found = match (&self.habits, &self.round) {
+            (Some(habits), Some(Round { scene: Some((features, _)), .. })) => {
+                habits.suggest(features, &offered)
+            }
+            _ => None,
+        };
+        let suggested = found.map(|(s, distance)| {
+            self.info(format!(
+                "session learning: suggests {} the {} (confidence {:.2}, scene distance {distance:.3})",
+                s.skill,
+                short(&s.object_id),
+                s.confidence
+            ));
+            if let Some(round) = self.round.as_mut() {
+                round.record.suggested = Some(s.clone());
+            }
+            s
+        });
+        Event::Suggestion { suggested }
+    }
+
+    /// The round's skill ended with `outcome`: recorded, and remembered when it completed.
+    fn end_round(&mut self, outcome: &SkillOutcome) {
+        let Some(mut round) = self.round.take() else {
+            return;
+        };
+        round.record.outcome = match outcome {
+            SkillOutcome::Completed => "completed".into(),
+            SkillOutcome::Interrupted => "interrupted".into(),
+            SkillOutcome::Failed { reason } => format!("failed: {reason}"),
+        };
+        let rec = &round.record;
+        if let (SkillOutcome::Completed, Some(habits), Some((features, png)), Some(o), Some(k)) = (
+            outcome,
+            self.habits.as_mut(),
+            &round.scene,
+            &rec.object_id,
+            &rec.skill,
+        ) {
+            let t_us = self.hub.now_us();
+            if let Err(e) = habits.remember(
+                t_us,
+                &self.task.name,
+                o,
+                k,
+                round.positions.clone(),
+                features,
+                png,
+            ) {
+                self.hub.log(
+                    LogLevel::Warn,
+                    format!("session learning: not remembered: {e}"),
+                );
+            }
+        }
+        self.log.learning.rounds.push(round.record);
+    }
+
+    /// Where the cursor starts for `param`: where the participant put it last time they ran
+    /// this round's skill on its object, else `start`.
+    fn cursor_start(&self, param: &str, start: [f64; 3]) -> ([f64; 3], bool) {
+        let learned = match (&self.habits, &self.round) {
+            (
+                Some(habits),
+                Some(Round {
+                    scene: Some((features, _)),
+                    record:
+                        RoundRecord {
+                            object_id: Some(o),
+                            skill: Some(k),
+                            ..
+                        },
+                    ..
+                }),
+            ) => habits.cursor_start(features, o, k, param),
+            _ => None,
+        };
+        match learned {
+            Some(p) if self.view.project(ASPECT, p).is_some() => (p, true),
+            _ => (start, false),
         }
     }
 
@@ -870,7 +1133,18 @@ impl Runner {
                     ));
                     return Ok(());
                 }
-                Command::DecodeObject { objects } => self.decode_object(&objects).await?,
+                Command::Suggest { objects } => {
+                    if self.round.is_none() {
+                        self.begin_round();
+                    }
+                    self.suggest(&objects)
+                }
+                Command::DecodeObject { objects } => {
+                    if self.round.is_none() {
+                        self.begin_round();
+                    }
+                    self.decode_object(&objects).await?
+                }
                 Command::Confirm { proposal } => self.confirm(&proposal).await?,
                 Command::DecodeSkill { object_id, skills } => {
                     self.decode_choice(
@@ -891,7 +1165,13 @@ impl Runner {
                     object_id,
                     skill,
                     params,
-                } => self.run_skill(&object_id, &skill, &params).await,
+                } => {
+                    let event = self.run_skill(&object_id, &skill, &params).await;
+                    if let Event::SkillFinished { outcome } = &event {
+                        self.end_round(outcome);
+                    }
+                    event
+                }
                 Command::InterruptRobot => continue,
                 Command::CheckGoal => self.check_goal()?,
             };
@@ -1543,6 +1823,13 @@ impl Runner {
         param: &str,
         start: [f64; 3],
     ) -> Result<Event, SessionFailure> {
+        let (start, learned_start) = self.cursor_start(param, start);
+        if learned_start {
+            self.info(format!(
+                "session where: the cursor starts where the participant put the {param} last time ({:.3}, {:.3}, {:.3}) m",
+                start[0], start[1], start[2]
+            ));
+        }
         let want = self.want().and_then(|w| {
             w.values.iter().find_map(|(n, v)| match v {
                 ParamValue::Position(p) if n == param => Some(*p),
@@ -1569,6 +1856,8 @@ impl Runner {
             y: xy0[1],
             z: Self::z_fraction(start[2]),
         };
+        let first = [position.x, position.y, position.z];
+        let mut n_steps = 0;
         let (axes, plane_steps): (&[CursorAxis], u32) = match self.cfg.cursor_mode {
             CursorMode::Axes => (&[CursorAxis::X, CursorAxis::Y, CursorAxis::Z], 1),
             // The plane covers two axes' way.
@@ -1582,6 +1871,7 @@ impl Runner {
                 _ => self.cfg.cursor_max_steps,
             };
             for _ in 0..max_steps {
+                n_steps += 1;
                 if self.cursor_step(axis, position, target).await? {
                     break;
                 }
@@ -1603,6 +1893,13 @@ impl Runner {
             return Ok(Event::PositionChosen { position: start });
         };
         let chosen = [ground[0], ground[1], Self::z_of_fraction(position.z)];
+        self.log.learning.cursors.push(CursorRecord {
+            param: param.to_owned(),
+            learned_start,
+            start: first,
+            end: [position.x, position.y, position.z],
+            n_steps,
+        });
         self.info(format!(
             "session where: {param} at ({:.3}, {:.3}, {:.3}) m",
             chosen[0], chosen[1], chosen[2]

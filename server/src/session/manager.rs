@@ -266,6 +266,7 @@ impl SessionManager {
         )
         .and_then(|r| r.with_robot(robot))
         .and_then(|r| r.with_journal(journal::path_for(&self.recording_dir(), &name)))
+        .and_then(|r| r.with_habits(super::open_habits(&self.config, participant)))
         {
             Ok(r) => r.with_inputs(inputs),
             Err(e) => return self.ended(&e.to_string()),

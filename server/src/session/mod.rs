@@ -7,6 +7,7 @@
 pub mod catalog;
 pub mod demo;
 pub mod driver;
+pub mod habits;
 pub mod journal;
 pub mod manager;
 pub mod models;
@@ -74,6 +75,26 @@ pub async fn calibrate_missing(
         models.ssvep = Some(calibrate_ssvep(live, stimulus, cfg, eeg, simulated).await?);
     }
     Ok(())
+}
+
+/// The participant's habits for the session's learning, compared by `[learn.encoder]`
+/// (`Err`: why learning is off: not enabled, or the encoder cannot run).
+pub fn open_habits(
+    config: &crate::config::Config,
+    participant: &str,
+) -> Result<habits::Habits, String> {
+    let learning = &config.session.learning;
+    if !learning.enabled {
+        return Err("[session.learning] enabled = false".into());
+    }
+    let encoder = noir_learn::OnnxEncoder::open(&config.learn.encoder).map_err(|e| e.to_string())?;
+    habits::Habits::open(
+        &config.session.models_dir,
+        participant,
+        Box::new(encoder),
+        learning.clone(),
+    )
+    .map_err(|e| e.to_string())
 }
 
 /// Tell the dashboard a calibration runs (the session's task stays as it was announced).

@@ -128,6 +128,9 @@ impl Script {
         match proposal {
             Proposal::Object { object_id } => *object_id == want.object_id,
             Proposal::Skill { skill } => *skill == want.skill,
+            Proposal::Suggestion { object_id, skill } => {
+                *object_id == want.object_id && *skill == want.skill
+            }
             Proposal::Param { name, value } => {
                 let wanted = want.values.iter().find(|(n, _)| n == name).map(|(_, v)| v);
                 match (wanted, value) {

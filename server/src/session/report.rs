@@ -41,6 +41,65 @@ pub struct Metrics {
     /// Decision and decoding time over the task time.
     pub human_time_share: f64,
     pub stages: Vec<StageMetrics>,
+    /// The robot's learning (the paper's Fig. 6 measures); absent in older reports.
+    #[serde(default)]
+    pub learning: LearningMetrics,
+}
+
+/// How the robot's learning changed the decisions.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LearningMetrics {
+    /// Rounds that reached a skill, and in how many the learner proposed one / it was accepted.
+    pub n_rounds: usize,
+    pub n_suggested: usize,
+    pub n_accepted: usize,
+    pub acceptance_rate: Option<f64>,
+    /// Mean object-and-skill selection time, s: rounds settled by an accepted suggestion, and
+    /// rounds decoded (SSVEP then MI, with their confirmations).
+    pub selection_time_learned_s: Option<f64>,
+    pub selection_time_decoded_s: Option<f64>,
+    /// Mean cursor travel (image fractions plus height fraction) and steps, from a learned
+    /// start and from the skill's default start.
+    pub cursor_distance_learned: Option<f64>,
+    pub cursor_distance_default: Option<f64>,
+    pub cursor_steps_learned: Option<f64>,
+    pub cursor_steps_default: Option<f64>,
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (n, sum) = values.fold((0usize, 0.0), |(n, s), v| (n + 1, s + v));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// The learning measures of `log`.
+pub fn learning_metrics(log: &SessionLog) -> LearningMetrics {
+    let l = &log.learning;
+    let selected: Vec<_> = l.rounds.iter().filter(|r| r.selected_us.is_some()).collect();
+    let time = |accepted: bool| {
+        mean(
+            selected
+                .iter()
+                .filter(|r| r.accepted == accepted)
+                .filter_map(|r| r.selected_us.map(|t| (t - r.start_us) as f64 * 1e-6)),
+        )
+    };
+    let n_suggested = l.rounds.iter().filter(|r| r.suggested.is_some()).count();
+    let n_accepted = l.rounds.iter().filter(|r| r.accepted).count();
+    let cursor = |learned: bool, f: fn(&super::driver::CursorRecord) -> f64| {
+        mean(l.cursors.iter().filter(|c| c.learned_start == learned).map(f))
+    };
+    LearningMetrics {
+        n_rounds: l.rounds.len(),
+        n_suggested,
+        n_accepted,
+        acceptance_rate: (n_suggested > 0).then(|| n_accepted as f64 / n_suggested as f64),
+        selection_time_learned_s: time(true),
+        selection_time_decoded_s: time(false),
+        cursor_distance_learned: cursor(true, |c| c.distance()),
+        cursor_distance_default: cursor(false, |c| c.distance()),
+        cursor_steps_learned: cursor(true, |c| c.n_steps as f64),
+        cursor_steps_default: cursor(false, |c| c.n_steps as f64),
+    }
 }
 
 fn stage_metrics(stage: &str, decisions: &[&DecisionRecord]) -> StageMetrics {
@@ -134,6 +193,7 @@ pub fn metrics(log: &SessionLog) -> Metrics {
             0.0
         },
         stages,
+        learning: learning_metrics(log),
     }
 }
 
@@ -231,6 +291,30 @@ pub fn markdown(log: &SessionLog, m: &Metrics) -> String {
             num(st.itr_bits_per_min, 1)
         );
     }
+    let lm = &m.learning;
+    let _ = writeln!(s, "\n## Learning\n");
+    let _ = writeln!(s, "{}\n", if log.learning.status.is_empty() { "off" } else { &log.learning.status });
+    let _ = writeln!(
+        s,
+        "Suggestions: {} of {} rounds, {} accepted ({}).\n",
+        lm.n_suggested,
+        lm.n_rounds,
+        lm.n_accepted,
+        pct(lm.acceptance_rate)
+    );
+    let _ = writeln!(
+        s,
+        "| measure | with learning | without |\n|---|---|---|\n\
+         | object + skill selection time (s) | {} | {} |\n\
+         | cursor travel (image fractions) | {} | {} |\n\
+         | cursor steps | {} | {} |",
+        num(lm.selection_time_learned_s, 1),
+        num(lm.selection_time_decoded_s, 1),
+        num(lm.cursor_distance_learned, 3),
+        num(lm.cursor_distance_default, 3),
+        num(lm.cursor_steps_learned, 1),
+        num(lm.cursor_steps_default, 1),
+    );
     let _ = writeln!(s, "\n## Skills\n");
     let _ = writeln!(
         s,
@@ -412,6 +496,9 @@ pub fn html(log: &SessionLog, m: &Metrics) -> String {
             let _ = writeln!(body, "<li>{}</li>", esc(&item.replace('`', "")));
         } else if line.trim().is_empty() {
             close(&mut body, &mut in_table, &mut in_list);
+        } else {
+            close(&mut body, &mut in_table, &mut in_list);
+            let _ = writeln!(body, "<p>{}</p>", esc(line));
         }
     }
     if in_table {
@@ -443,6 +530,7 @@ mod tests {
             task_time_s: time_s,
             human_time_share: 0.5,
             stages: Vec::new(),
+            learning: LearningMetrics::default(),
         }
     }
 
