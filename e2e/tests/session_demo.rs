@@ -200,10 +200,17 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
     assert!(xdf.streams.iter().any(|s| s.stream_type == "EEG"));
     assert!(xdf.streams.iter().any(|s| s.name == "noir-ssvep"));
 
-    // The models are stored for the next session of this participant.
+    // The models are stored for the next session of this participant, and so is what the
+    // robot learned: each completed skill with its scene (the interrupted wipe is not).
     for f in ["mi.json", "mi2.json", "emg.json"] {
         assert!(models_dir.join("sim").join(f).is_file(), "{f} not stored");
     }
+    let habits = std::fs::read_to_string(models_dir.join("sim/habits/habits.jsonl")).unwrap();
+    assert_eq!(habits.lines().count(), 3, "{habits}");
+    let first_learning = &json["metrics"]["learning"];
+    eprintln!("first session's learning: {first_learning}");
+    assert_eq!(first_learning["n_accepted"], 0, "nothing to suggest yet");
+    let decoded_s = first_learning["selection_time_decoded_s"].as_f64().unwrap();
 
     // A server killed after the first step: its journal has the pick (and a torn line). A new
     // session reuses the stored models (no calibration) and resumes with the sponge in hand.
@@ -236,6 +243,27 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
         "the resumed run did the last two steps"
     );
     assert!(md.contains("| plane |"), "no planar cursor decisions: {md}");
+    // The second session proposes what the participant chose in the first: the wipe with the
+    // sponge in hand, then putting it back, each only confirmed; and the cursor starts where
+    // they put it.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&outcome.session_json).unwrap()).unwrap();
+    let learning = &json["metrics"]["learning"];
+    eprintln!("second session's learning: {learning}");
+    assert!(md.contains("## Learning"), "{md}");
+    assert!(
+        learning["n_accepted"].as_u64().unwrap() >= 1,
+        "no suggestion accepted: {learning}"
+    );
+    let learned_s = learning["selection_time_learned_s"].as_f64().unwrap();
+    assert!(
+        learned_s < decoded_s,
+        "selection took {learned_s:.1} s with learning, {decoded_s:.1} s without"
+    );
+    assert!(
+        learning["cursor_steps_learned"].as_f64().is_some(),
+        "no cursor started at a learned point: {learning}"
+    );
 
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -197,8 +197,8 @@ struct LearnEvalArgs {
     /// Observations per object-skill pair in each split.
     #[arg(long, value_name = "N", default_value_t = 15)]
     per_label: usize,
-    /// The ONNX encoder [default: learn.encoder.model, else efficientnet_lite0.onnx in
-    /// ../shared/models].
+    /// The ONNX encoder [default: learn.encoder.model, else efficientnet_lite0.onnx in the
+    /// models folder (docs/models.md)].
     #[arg(long, value_name = "FILE.onnx")]
     model: Option<PathBuf>,
     /// A TOML file whose [learn] table configures the encoder and training (other tables
@@ -866,7 +866,8 @@ struct DetectArgs {
     /// Drop detections scoring below S, in [0, 1] [default: perception.score_min, 0.3].
     #[arg(long, value_name = "S")]
     min_score: Option<f32>,
-    /// The ONNX model [default: perception.model, else ssd_oidv4.onnx in ../shared/models].
+    /// The ONNX model [default: perception.model, else ssd_oidv4.onnx in the models folder
+    /// (docs/models.md)].
     #[arg(long, value_name = "FILE.onnx")]
     model: Option<PathBuf>,
     /// A TOML file whose [perception] table configures the detector (other tables ignored).

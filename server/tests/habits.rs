@@ -46,8 +46,13 @@ fn a_scene_like_a_remembered_one_gets_its_choice_proposed() {
     let dir = std::env::temp_dir().join(format!("noir-habits-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let encoder = noir_learn::OnnxEncoder::open(&config.learn.encoder).unwrap();
-    let mut habits =
-        Habits::open(&dir, "P", Box::new(encoder), config.session.learning.clone()).unwrap();
+    let mut habits = Habits::open(
+        &dir,
+        "P",
+        Box::new(encoder),
+        config.session.learning.clone(),
+    )
+    .unwrap();
     let mut offered: Vec<String> = Vec::new();
     for o in observations.iter().filter(|o| o.split == Split::Train) {
         let features = habits.encode(&o.image).unwrap();
@@ -66,7 +71,11 @@ fn a_scene_like_a_remembered_one_gets_its_choice_proposed() {
             offered.push(o.label.object.clone());
         }
     }
-    assert_eq!(habits.memory().len(), 6, "CookPasta's six (object, skill) pairs");
+    assert_eq!(
+        habits.memory().len(),
+        6,
+        "CookPasta's six (object, skill) pairs"
+    );
     for split in [Split::Base, Split::Position] {
         let (mut right, mut wrong, mut none) = (0, 0, 0);
         for o in observations.iter().filter(|o| o.split == split) {

@@ -7,7 +7,8 @@
 //! # (the hook for the paper's open-vocabulary detector and segmenter).
 //! detector = "ssd_mobilenet_v2"
 //! # Default: ssd_oidv4.onnx in the models folder ($NOIR_MODELS_DIR, else ../shared/models beside
-//! # the repository). A relative path is taken from the working directory.
+//! # the repository, else build/models from scripts/fetch-models: docs/models.md). A relative path
+//! # is taken from the working directory.
 //! model = "../shared/models/ssd_oidv4.onnx"
 //! # Default: labelmap.txt beside the model.
 //! labels = "../shared/models/labelmap.txt"

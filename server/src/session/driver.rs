@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use noir_decode::channels;
+use noir_learn::RgbImage;
 use noir_protocol::session::{DecisionView, GoalAtomView, PendingChoice, SessionStatus};
 use noir_protocol::stimulus::{CursorAxis, CursorPosition, MiCue, Screen};
 use noir_protocol::{ControlCommand, LogLevel};
@@ -20,7 +21,6 @@ use noir_robot::skills::{RobotKind, Workspace};
 use noir_robot::tiago::TiagoConfig;
 use noir_robot::{FrankaSim, TiagoSim, Twinned};
 use noir_ros::{RosBackend, Transport};
-use noir_learn::RgbImage;
 use noir_session::{
     Command, Event, LoopConfig, ObjectChoice, ParamValue, Proposal, Record, RecordKind, Session,
     SkillCatalog, SkillOutcome, Stage, Suggested,
@@ -859,9 +859,13 @@ impl Runner {
     fn suggest(&mut self, objects: &[ObjectChoice]) -> Event {
         let offered: Vec<String> = objects.iter().map(|o| o.object_id.clone()).collect();
         let found = match (&self.habits, &self.round) {
-            (Some(habits), Some(Round { scene: Some((features, _)), .. })) => {
-                habits.suggest(features, &offered)
-            }
+            (
+                Some(habits),
+                Some(Round {
+                    scene: Some((features, _)),
+                    ..
+                }),
+            ) => habits.suggest(features, &offered),
             _ => None,
         };
         let suggested = found.map(|(s, distance)| {

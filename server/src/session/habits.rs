@@ -343,9 +343,12 @@ mod tests {
         let (s, d) = h.suggest(&reddish, &offered()).unwrap();
         assert_eq!((s.object_id.as_str(), s.skill.as_str()), ("mug", "pick"));
         assert!(s.confidence >= 0.5 && d < 0.01, "{s:?} {d}");
-        // Only what is on offer, and nothing for a scene unlike any seen.
+        // Only what is on offer (the sponge's scene is not like this one), and nothing for a
+        // scene unlike any seen.
+        assert!(h.suggest(&reddish, &["sponge".into()]).is_none());
+        let bluish = h.encode(&image([20, 25, 190])).unwrap();
         assert_eq!(
-            h.suggest(&reddish, &["sponge".into()]).unwrap().0.object_id,
+            h.suggest(&bluish, &["sponge".into()]).unwrap().0.object_id,
             "sponge".to_owned()
         );
         let green = h.encode(&image([20, 200, 20])).unwrap();

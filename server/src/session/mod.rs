@@ -87,7 +87,8 @@ pub fn open_habits(
     if !learning.enabled {
         return Err("[session.learning] enabled = false".into());
     }
-    let encoder = noir_learn::OnnxEncoder::open(&config.learn.encoder).map_err(|e| e.to_string())?;
+    let encoder =
+        noir_learn::OnnxEncoder::open(&config.learn.encoder).map_err(|e| e.to_string())?;
     habits::Habits::open(
         &config.session.models_dir,
         participant,

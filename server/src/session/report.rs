@@ -74,7 +74,11 @@ fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
 /// The learning measures of `log`.
 pub fn learning_metrics(log: &SessionLog) -> LearningMetrics {
     let l = &log.learning;
-    let selected: Vec<_> = l.rounds.iter().filter(|r| r.selected_us.is_some()).collect();
+    let selected: Vec<_> = l
+        .rounds
+        .iter()
+        .filter(|r| r.selected_us.is_some())
+        .collect();
     let time = |accepted: bool| {
         mean(
             selected
@@ -86,7 +90,12 @@ pub fn learning_metrics(log: &SessionLog) -> LearningMetrics {
     let n_suggested = l.rounds.iter().filter(|r| r.suggested.is_some()).count();
     let n_accepted = l.rounds.iter().filter(|r| r.accepted).count();
     let cursor = |learned: bool, f: fn(&super::driver::CursorRecord) -> f64| {
-        mean(l.cursors.iter().filter(|c| c.learned_start == learned).map(f))
+        mean(
+            l.cursors
+                .iter()
+                .filter(|c| c.learned_start == learned)
+                .map(f),
+        )
     };
     LearningMetrics {
         n_rounds: l.rounds.len(),
@@ -293,7 +302,15 @@ pub fn markdown(log: &SessionLog, m: &Metrics) -> String {
     }
     let lm = &m.learning;
     let _ = writeln!(s, "\n## Learning\n");
-    let _ = writeln!(s, "{}\n", if log.learning.status.is_empty() { "off" } else { &log.learning.status });
+    let _ = writeln!(
+        s,
+        "{}\n",
+        if log.learning.status.is_empty() {
+            "off"
+        } else {
+            &log.learning.status
+        }
+    );
     let _ = writeln!(
         s,
         "Suggestions: {} of {} rounds, {} accepted ({}).\n",

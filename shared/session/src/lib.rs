@@ -54,12 +54,22 @@ pub enum ParamValue {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "what", rename_all = "snake_case")]
 pub enum Proposal {
-    Object { object_id: String },
-    Skill { skill: String },
-    Param { name: String, value: ParamValue },
+    Object {
+        object_id: String,
+    },
+    Skill {
+        skill: String,
+    },
+    Param {
+        name: String,
+        value: ParamValue,
+    },
     /// What the robot learned this person tends to do here: an object and a skill at once,
     /// put to the participant instead of the SSVEP and MI decisions.
-    Suggestion { object_id: String, skill: String },
+    Suggestion {
+        object_id: String,
+        skill: String,
+    },
 }
 
 /// What the robot's learning proposes for this round (the server's suggestion, from what this
@@ -283,7 +293,10 @@ enum Decision {
     Skill,
     Param,
     /// The learner's (object, skill): indices into the page offered and its object's skills.
-    Suggestion { object: usize, skill: usize },
+    Suggestion {
+        object: usize,
+        skill: usize,
+    },
 }
 
 /// The loop.

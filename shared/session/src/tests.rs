@@ -537,12 +537,7 @@ fn suggested(object_id: &str, skill: &str) -> Event {
 fn an_accepted_suggestion_skips_the_what_and_how_decisions() {
     let mut s = suggesting(4);
     let c = run(&mut s, 0, Event::Start { objects: objects() });
-    assert_eq!(
-        c,
-        [Command::Suggest {
-            objects: objects()
-        }]
-    );
+    assert_eq!(c, [Command::Suggest { objects: objects() }]);
     assert_eq!(s.stage(), Stage::What);
     let proposal = Proposal::Suggestion {
         object_id: "mug".into(),
