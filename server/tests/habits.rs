@@ -8,8 +8,20 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
+use noir_learn::RgbImage;
 use noir_server::learning::dataset::{self, DatasetConfig, Split};
-use noir_server::session::habits::Habits;
+use noir_server::session::habits::{ChosenPosition, CursorStart, Habits, PointMaps};
+
+fn png(image: &RgbImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, image.width_px(), image.height_px());
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().unwrap();
+    writer.write_image_data(image.rgb()).unwrap();
+    writer.finish().unwrap();
+    out
+}
 
 fn skip(what: &str) {
     assert!(
@@ -46,25 +58,46 @@ fn a_scene_like_a_remembered_one_gets_its_choice_proposed() {
     let dir = std::env::temp_dir().join(format!("noir-habits-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let encoder = noir_learn::OnnxEncoder::open(&config.learn.encoder).unwrap();
+    let points = &config.learn.points;
+    let maps = PointMaps {
+        maps: noir_learn::OnnxFeatureMaps::open(points).unwrap(),
+        window_cells: points.window_cells,
+        refine: points.refine,
+    };
     let mut habits = Habits::open(
         &dir,
         "P",
         Box::new(encoder),
         config.session.learning.clone(),
     )
-    .unwrap();
+    .unwrap()
+    .with_points(maps);
     let mut offered: Vec<String> = Vec::new();
+    let (w, h) = (640.0, 480.0);
     for o in observations.iter().filter(|o| o.split == Split::Train) {
         let features = habits.encode(&o.image).unwrap();
+        // The chosen point as the session keeps it; its "robot frame" here is the image
+        // fractions themselves, so a predicted start can be compared with the true point.
+        let positions = o
+            .point_px
+            .map(|p| {
+                let frac = [p[0] / w, p[1] / h];
+                vec![ChosenPosition {
+                    param: "position".into(),
+                    position_m: [frac[0], frac[1], 0.0],
+                    image_frac: Some(frac),
+                }]
+            })
+            .unwrap_or_default();
         habits
             .remember(
                 0,
                 "CookPasta",
                 &o.label.object,
                 &o.label.skill,
-                Vec::new(),
+                positions,
                 &features,
-                b"",
+                &png(&o.image),
             )
             .unwrap();
         if !offered.contains(&o.label.object) {
@@ -114,6 +147,50 @@ fn a_scene_like_a_remembered_one_gets_its_choice_proposed() {
             assert!(
                 right * 10 >= n * 8,
                 "{split:?}: only {right} of {n} proposed right"
+            );
+        }
+    }
+    // The cursor's start: the remembered point found on the new scene, against the point as it
+    // was, in pixels from where the step's point really is.
+    for split in [Split::Base, Split::Position] {
+        let (mut predicted_px, mut remembered_px, mut n) = (0.0, 0.0, 0);
+        for o in observations.iter().filter(|o| o.split == split) {
+            let Some(truth) = o.point_px else { continue };
+            let features = habits.encode(&o.image).unwrap();
+            let start = habits
+                .cursor_start(
+                    &features,
+                    Some(&o.image),
+                    (&o.label.object, &o.label.skill, "position"),
+                    |frac, z| Some([frac[0], frac[1], z]),
+                )
+                .unwrap();
+            let CursorStart::Predicted { position_m, .. } = start else {
+                panic!("{split:?} stage {}: not predicted: {start:?}", o.stage);
+            };
+            let error = |p: [f64; 3]| (p[0] * w - truth[0]).hypot(p[1] * h - truth[1]);
+            predicted_px += error(position_m);
+            let plain = habits
+                .cursor_start(
+                    &features,
+                    None,
+                    (&o.label.object, &o.label.skill, "position"),
+                    |_, _| None,
+                )
+                .unwrap();
+            remembered_px += error(plain.position_m());
+            n += 1;
+        }
+        let (predicted_px, remembered_px) = (predicted_px / n as f64, remembered_px / n as f64);
+        eprintln!(
+            "{split:?}: cursor start {predicted_px:.1} px from the point found on the scene, \
+             {remembered_px:.1} px as remembered ({n} starts)"
+        );
+        assert!(n >= 10, "{split:?}: only {n} positions");
+        if split == Split::Position {
+            assert!(
+                predicted_px < remembered_px,
+                "{split:?}: predicted {predicted_px:.1} px, remembered {remembered_px:.1} px"
             );
         }
     }

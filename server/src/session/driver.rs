@@ -29,7 +29,7 @@ use noir_stimulus::schedule;
 use serde::Serialize;
 
 use super::catalog::{self, FrankaCatalog, TiagoCatalog};
-use super::habits::{ChosenPosition, Habits, SceneFeatures};
+use super::habits::{ChosenPosition, CursorStart, Habits, SceneFeatures};
 use super::models::{Models, pick_rows, wait_for_eeg};
 use super::participant::{self, Script, Want};
 use crate::camera::View;
@@ -302,8 +302,8 @@ pub struct Runner {
     journal: Option<std::path::PathBuf>,
     step_offset: usize,
     /// The participant's habits (`None`: learning is off, `log.learning.status` says why).
-    habits: Option<Habits>,
-    round: Option<Round>,
+    habits: Option<Box<Habits>>,
+    round: Option<Box<Round>>,
 }
 
 impl std::fmt::Debug for Runner {
@@ -633,9 +633,10 @@ impl Runner {
         match habits {
             Ok(h) => {
                 self.log.learning.status = format!(
-                    "on: {} remembered choices, scenes compared by {}",
+                    "on: {} remembered choices, scenes compared by {}, {}",
                     h.memory().len(),
-                    h.encoder_name()
+                    h.encoder_name(),
+                    h.points_status()
                 );
                 self.session = Session::new(LoopConfig {
                     max_alternatives: self.cfg.max_alternatives,
@@ -646,7 +647,7 @@ impl Runner {
                     task: self.task.name.clone(),
                     reason: e.to_string(),
                 })?;
-                self.habits = Some(h);
+                self.habits = Some(Box::new(h));
             }
             Err(why) => {
                 self.log.learning.status = format!("off: {why}");
@@ -812,6 +813,7 @@ impl Runner {
             } => round.positions.push(ChosenPosition {
                 param: name.clone(),
                 position_m: *p,
+                image_frac: self.view.project(ASPECT, *p),
             }),
             Proposal::Param { .. } => {}
         }
@@ -840,7 +842,7 @@ impl Runner {
                 }
             }
         });
-        self.round = Some(Round {
+        self.round = Some(Box::new(Round {
             record: RoundRecord {
                 start_us,
                 selected_us: None,
@@ -852,13 +854,13 @@ impl Runner {
             },
             scene,
             positions: Vec::new(),
-        });
+        }));
     }
 
     /// The learner's proposal for this round's scene.
     fn suggest(&mut self, objects: &[ObjectChoice]) -> Event {
         let offered: Vec<String> = objects.iter().map(|o| o.object_id.clone()).collect();
-        let found = match (&self.habits, &self.round) {
+        let found = match (self.habits.as_deref(), self.round.as_deref()) {
             (
                 Some(habits),
                 Some(Round {
@@ -921,13 +923,13 @@ impl Runner {
     }
 
     /// Where the cursor starts for `param`: where the participant put it last time they ran
-    /// this round's skill on its object, else `start`.
+    /// this round's skill on its object, found on this scene, else `start`.
     fn cursor_start(&self, param: &str, start: [f64; 3]) -> ([f64; 3], bool) {
-        let learned = match (&self.habits, &self.round) {
+        let learned = match (self.habits.as_deref(), self.round.as_deref()) {
             (
                 Some(habits),
                 Some(Round {
-                    scene: Some((features, _)),
+                    scene: Some((features, png)),
                     record:
                         RoundRecord {
                             object_id: Some(o),
@@ -936,11 +938,32 @@ impl Runner {
                         },
                     ..
                 }),
-            ) => habits.cursor_start(features, o, k, param),
+            ) => {
+                let image =
+                    RgbImage::decode_png(png, std::path::Path::new("the current scene")).ok();
+                habits.cursor_start(features, image.as_ref(), (o, k, param), |frac, z_m| {
+                    self.view.unproject_at_height(ASPECT, frac, z_m)
+                })
+            }
             _ => None,
         };
         match learned {
-            Some(p) if self.view.project(ASPECT, p).is_some() => (p, true),
+            Some(found) if self.view.project(ASPECT, found.position_m()).is_some() => {
+                let p = found.position_m();
+                let how = match found {
+                    CursorStart::Predicted { score, .. } => format!(
+                        "where the participant put it last time, found on this scene (match {score:.2})"
+                    ),
+                    CursorStart::Remembered { .. } => {
+                        "where the participant put it last time".to_owned()
+                    }
+                };
+                self.info(format!(
+                    "session where: the {param} cursor starts {how}: ({:.3}, {:.3}, {:.3}) m",
+                    p[0], p[1], p[2]
+                ));
+                (p, true)
+            }
             _ => (start, false),
         }
     }
@@ -1828,12 +1851,6 @@ impl Runner {
         start: [f64; 3],
     ) -> Result<Event, SessionFailure> {
         let (start, learned_start) = self.cursor_start(param, start);
-        if learned_start {
-            self.info(format!(
-                "session where: the cursor starts where the participant put the {param} last time ({:.3}, {:.3}, {:.3}) m",
-                start[0], start[1], start[2]
-            ));
-        }
         let want = self.want().and_then(|w| {
             w.values.iter().find_map(|(n, v)| match v {
                 ParamValue::Position(p) if n == param => Some(*p),

@@ -19,7 +19,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use noir_learn::{Encoder, LearnError, RgbImage};
+use noir_learn::{Encoder, LearnError, OnnxFeatureMaps, PointPredictor, RgbImage};
 use noir_session::Suggested;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -50,6 +50,38 @@ pub struct ChosenPosition {
     pub param: String,
     /// Robot frame, m.
     pub position_m: [f64; 3],
+    /// Where the cursor pointed in the scene's image, as fractions of its width and height
+    /// (`None`: out of view).
+    #[serde(default)]
+    pub image_frac: Option<[f64; 2]>,
+}
+
+/// Where a cursor starts, and how that was found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CursorStart {
+    /// The remembered point found on this scene's feature map (the paper's one-shot parameter
+    /// prediction): robot frame, m, with the match's score (mean cosine, in [-1, 1]).
+    Predicted { position_m: [f64; 3], score: f32 },
+    /// Where the participant put it (no feature maps, or the prediction could not be made).
+    Remembered { position_m: [f64; 3] },
+}
+
+impl CursorStart {
+    pub fn position_m(&self) -> [f64; 3] {
+        match self {
+            CursorStart::Predicted { position_m, .. } | CursorStart::Remembered { position_m } => {
+                *position_m
+            }
+        }
+    }
+}
+
+/// The one-shot point predictor's backbone and settings (`[learn.points]`).
+#[derive(Debug)]
+pub struct PointMaps {
+    pub maps: OnnxFeatureMaps,
+    pub window_cells: usize,
+    pub refine: bool,
 }
 
 /// One skill the participant ran: what they chose, in which scene.
@@ -82,6 +114,10 @@ pub struct Habits {
     encoder_dim: usize,
     config: LearningConfig,
     memory: Vec<Habit>,
+    /// The feature maps the cursor's start is predicted on (`None`: the remembered point).
+    points: Option<Mutex<PointMaps>>,
+    /// Why there are none.
+    points_note: Option<String>,
 }
 
 fn normalised(mut v: Vec<f32>) -> Vec<f32> {
@@ -126,7 +162,41 @@ impl Habits {
             encoder: Mutex::new(encoder),
             config,
             memory,
+            points: None,
+            points_note: None,
         })
+    }
+
+    /// Predict cursor starts on `maps` (`[learn.points]`) instead of reusing the remembered
+    /// point as it was.
+    pub fn with_points(mut self, maps: PointMaps) -> Self {
+        self.points = Some(Mutex::new(maps));
+        self
+    }
+
+    /// Say why there are no feature maps (the cursor then starts at the remembered point).
+    pub fn without_points(mut self, why: String) -> Self {
+        self.points = None;
+        self.points_note = Some(why);
+        self
+    }
+
+    /// How cursor starts are found, for logs and the report.
+    pub fn points_status(&self) -> String {
+        match (self.points_name(), &self.points_note) {
+            (Some(name), _) => format!("cursor starts found on {name}"),
+            (None, Some(why)) => format!("cursor starts at the remembered points ({why})"),
+            (None, None) => "cursor starts at the remembered points".into(),
+        }
+    }
+
+    /// What predicts cursor starts, for logs.
+    pub fn points_name(&self) -> Option<String> {
+        let points = self.points.as_ref()?;
+        let guard = points
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Some(guard.maps.name().to_owned())
     }
 
     /// Everything remembered, oldest first.
@@ -190,24 +260,70 @@ impl Habits {
         })
     }
 
-    /// Where the cursor should start for `param` of `skill` on `object_id`: where the
-    /// participant put it when they last ran that skill on that object in the most similar
-    /// scene (`None`: never).
+    /// Where the cursor should start for `param` of `skill` on `object_id`, from the most
+    /// similar scene in which the participant ran that skill on that object (`None`: never):
+    /// with feature maps, their point found on `image` (the scene now) and taken back to the
+    /// robot frame by `unproject` (image fractions and a height, m, to a point, m) at the
+    /// remembered point's height; else the remembered point as it was.
     pub fn cursor_start(
         &self,
         scene: &SceneFeatures,
-        object_id: &str,
-        skill: &str,
-        param: &str,
-    ) -> Option<[f64; 3]> {
-        self.comparable()
+        image: Option<&RgbImage>,
+        (object_id, skill, param): (&str, &str, &str),
+        unproject: impl Fn([f64; 2], f64) -> Option<[f64; 3]>,
+    ) -> Option<CursorStart> {
+        let (habit, chosen) = self
+            .comparable()
             .filter(|h| h.object_id == object_id && h.skill == skill)
             .filter_map(|h| {
                 let p = h.positions.iter().find(|p| p.param == param)?;
-                Some((distance(&scene.0, &h.features), p.position_m))
+                Some((distance(&scene.0, &h.features), h, p))
             })
             .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map(|(_, p)| p)
+            .map(|(_, h, p)| (h, p))?;
+        let remembered = CursorStart::Remembered {
+            position_m: chosen.position_m,
+        };
+        let (Some(points), Some(image), Some(frac)) = (&self.points, image, chosen.image_frac)
+        else {
+            return Some(remembered);
+        };
+        let predicted =
+            (|| -> Result<Option<CursorStart>, HabitsError> {
+                let path = self.dir.join(&habit.image);
+                let before = RgbImage::read_png(&path).map_err(LearnError::from)?;
+                let mut points = points
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+                let map_before = points.maps.map(&before)?;
+                let point_px = [
+                    frac[0] * f64::from(before.width_px()),
+                    frac[1] * f64::from(before.height_px()),
+                ];
+                let predictor = PointPredictor::remember(
+                    &map_before,
+                    point_px,
+                    points.window_cells,
+                    points.refine,
+                )?;
+                let map_now = points.maps.map(image)?;
+                let found = predictor.predict(&map_now)?;
+                let frac_now = [
+                    found.point_px[0] / f64::from(image.width_px()),
+                    found.point_px[1] / f64::from(image.height_px()),
+                ];
+                Ok(unproject(frac_now, chosen.position_m[2]).map(|position_m| {
+                    CursorStart::Predicted {
+                        position_m,
+                        score: found.score,
+                    }
+                }))
+            })();
+        match predicted {
+            Ok(Some(start)) => Some(start),
+            // Off the table (above the horizon) or the maps failed: the point as it was.
+            Ok(None) | Err(_) => Some(remembered),
+        }
     }
 
     /// Remember a skill the participant ran, in the scene `scene_png` / `scene` (written at
@@ -333,6 +449,7 @@ mod tests {
             vec![ChosenPosition {
                 param: "position".into(),
                 position_m: p,
+                image_frac: None,
             }]
         };
         h.remember(1, "T", "mug", "pick", at([0.5, 0.1, 0.2]), &red, b"png")
@@ -356,11 +473,15 @@ mod tests {
         // Halfway between two choices: not confident.
         let purple = h.encode(&image([110, 20, 110])).unwrap();
         assert!(h.suggest(&purple, &offered()).is_none());
+        let start =
+            |skill: &str| h.cursor_start(&reddish, None, ("mug", skill, "position"), |_, _| None);
         assert_eq!(
-            h.cursor_start(&reddish, "mug", "pick", "position"),
-            Some([0.5, 0.1, 0.2])
+            start("pick"),
+            Some(CursorStart::Remembered {
+                position_m: [0.5, 0.1, 0.2]
+            })
         );
-        assert_eq!(h.cursor_start(&reddish, "mug", "push", "position"), None);
+        assert_eq!(start("push"), None);
         // Reopened: the same memory, its images beside it.
         let again = Habits::open(&dir, "P", Box::new(MeanColour), config()).unwrap();
         assert_eq!(again.memory(), h.memory());

@@ -89,13 +89,23 @@ pub fn open_habits(
     }
     let encoder =
         noir_learn::OnnxEncoder::open(&config.learn.encoder).map_err(|e| e.to_string())?;
-    habits::Habits::open(
+    let habits = habits::Habits::open(
         &config.session.models_dir,
         participant,
         Box::new(encoder),
         learning.clone(),
     )
-    .map_err(|e| e.to_string())
+    .map_err(|e| e.to_string())?;
+    // Without the feature maps the cursor starts at the remembered point as it was.
+    let points = &config.learn.points;
+    Ok(match noir_learn::OnnxFeatureMaps::open(points) {
+        Ok(maps) => habits.with_points(habits::PointMaps {
+            maps,
+            window_cells: points.window_cells,
+            refine: points.refine,
+        }),
+        Err(e) => habits.without_points(e.to_string()),
+    })
 }
 
 /// Tell the dashboard a calibration runs (the session's task stays as it was announced).
