@@ -174,6 +174,16 @@ enum LearnCommand {
     /// errors per split next to random, random-on-mask and pixel-similarity baselines. See
     /// docs/learning.md.
     Eval(LearnEvalArgs),
+    /// Train the retrieval model (the triplet MLP of [learn.retrieval]) on a participant's
+    /// habits, the choices their sessions remembered (models_dir/PARTICIPANT/habits/), and keep
+    /// it there: their later sessions rank scenes with it instead of the frozen features.
+    Train {
+        /// Whose habits [default: session.participant].
+        #[arg(long)]
+        participant: Option<String>,
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -595,6 +605,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Learn {
             which: LearnCommand::Eval(args),
         } => learn_eval(&args),
+        Command::Learn {
+            which:
+                LearnCommand::Train {
+                    participant,
+                    config,
+                },
+        } => learn_train(participant.as_deref(), &config),
         Command::Convert { which } => {
             let (sets, out) = match which {
                 ConvertCommand::Kolodziej { dir, out } => (convert::kolodziej(&dir)?, out),
@@ -658,6 +675,39 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             rt.block_on(serve(config))
         }
     }
+}
+
+#[allow(clippy::print_stdout)]
+fn learn_train(participant: Option<&str>, config: &ConfigArgs) -> anyhow::Result<()> {
+    use noir_server::session::habits::Habits;
+    let config = config.load()?;
+    let participant = participant.unwrap_or(&config.session.participant);
+    let encoder = noir_learn::OnnxEncoder::open(&config.learn.encoder)?;
+    let mut habits = Habits::open(
+        &config.session.models_dir,
+        participant,
+        Box::new(encoder),
+        config.session.learning.clone(),
+    )?;
+    let n = habits.memory().len();
+    let report = habits.train(&config.learn.retrieval).with_context(|| {
+        format!("cannot train on the {n} remembered choices of participant {participant}")
+    })?;
+    println!(
+        "trained on {} choices of {participant} ({} object-skill labels) in {:.1} s, final loss {:.3}; kept in {}",
+        report.n_samples,
+        report.n_labels,
+        report.train_s,
+        report.epoch_loss.last().copied().unwrap_or(f32::NAN),
+        config
+            .session
+            .models_dir
+            .join(participant)
+            .join("habits")
+            .join(noir_server::session::habits::RETRIEVAL_DIR)
+            .display()
+    );
+    Ok(())
 }
 
 #[allow(clippy::print_stdout)]

@@ -241,3 +241,77 @@ fn robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint() {
     );
     let _ = std::fs::remove_dir_all(&home);
 }
+
+/// `noir learn train`: a participant with too few remembered choices is refused with what is
+/// missing; with two choices of each of two (object, skill) labels it trains, keeps the model
+/// beside the habits, and says so.
+#[test]
+fn learn_train_trains_on_a_participants_habits() {
+    let model = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/models"))
+        .join("efficientnet_lite0.onnx");
+    let fetched = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../build/models"))
+        .join("efficientnet_lite0.onnx");
+    if !model.is_file() && !fetched.is_file() {
+        assert!(std::env::var_os("CI").is_none(), "CI must have the encoder");
+        eprintln!("SKIPPED: no efficientnet_lite0.onnx (scripts/fetch-models)");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("noir-learn-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let habits = dir.join("models/P7/habits");
+    std::fs::create_dir_all(&habits).unwrap();
+    let config = dir.join("lab.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[session]\nmodels_dir = \"{}\"\n[learn.retrieval]\nhidden = [32]\noutput = 16\nepochs = 20\n",
+            dir.join("models").display()
+        ),
+    )
+    .unwrap();
+    let line = |object: &str, skill: &str, hot: usize| {
+        let mut features = vec![0.0f32; 1280];
+        features[hot] = 1.0;
+        serde_json::json!({
+            "t_server_us": 0, "task": "T", "object_id": object, "skill": skill,
+            "positions": [], "image": "0001.png",
+            "encoder": "efficientnet_lite0.onnx:features", "features": features,
+        })
+        .to_string()
+    };
+    let train = || {
+        noir()
+            .args(["learn", "train", "--participant", "P7", "--config"])
+            .arg(&config)
+            .output()
+            .unwrap()
+    };
+    std::fs::write(habits.join("habits.jsonl"), line("mug", "pick", 0) + "\n").unwrap();
+    let out = train();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("1 remembered choices of participant P7") && err.contains("training set"),
+        "{err}"
+    );
+    let lines = [
+        line("mug", "pick", 0),
+        line("mug", "pick", 1),
+        line("sponge", "wipe", 2),
+        line("sponge", "wipe", 3),
+    ];
+    std::fs::write(habits.join("habits.jsonl"), lines.join("\n") + "\n").unwrap();
+    let out = train();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("trained on 4 choices of P7 (2 object-skill labels)"),
+        "{text}"
+    );
+    assert!(habits.join("retrieval/retrieval.json").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -19,7 +19,10 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use noir_learn::{Encoder, LearnError, OnnxFeatureMaps, PointPredictor, RgbImage};
+use noir_learn::{
+    Encoder, Label, LearnError, OnnxFeatureMaps, PointPredictor, RetrievalConfig, RetrievalModel,
+    RgbImage, Sample, TrainReport,
+};
 use noir_session::Suggested;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -28,6 +31,9 @@ use crate::config::LearningConfig;
 
 /// The memory's file, in the participant's `habits/` folder.
 pub const HABITS_FILE: &str = "habits.jsonl";
+
+/// The retrieval model trained on the habits ([`Habits::train`]), in the `habits/` folder.
+pub const RETRIEVAL_DIR: &str = "retrieval";
 
 /// Why the habits could not be read, written or used.
 #[derive(Debug, Error)]
@@ -118,6 +124,9 @@ pub struct Habits {
     points: Option<Mutex<PointMaps>>,
     /// Why there are none.
     points_note: Option<String>,
+    /// The triplet-trained retrieval model, once [`Habits::train`] made one: it then ranks the
+    /// scenes instead of the frozen features' cosine distance.
+    trained: Option<RetrievalModel>,
 }
 
 fn normalised(mut v: Vec<f32>) -> Vec<f32> {
@@ -155,7 +164,7 @@ impl Habits {
                 });
             }
         };
-        Ok(Self {
+        let mut habits = Self {
             dir,
             encoder_name: encoder.name().to_owned(),
             encoder_dim: encoder.dim(),
@@ -164,7 +173,48 @@ impl Habits {
             memory,
             points: None,
             points_note: None,
-        })
+            trained: None,
+        };
+        let trained_dir = habits.dir.join(RETRIEVAL_DIR);
+        if RetrievalModel::header_path(&trained_dir).is_file() {
+            let mut model = RetrievalModel::load(&trained_dir)?;
+            if model.feature_dim() == habits.encoder_dim {
+                // Trained on the comparable habits of its time, in order: what came after is
+                // added to its memory (as `remember` does during a session).
+                let later: Vec<(Vec<f32>, Label)> = habits
+                    .comparable()
+                    .skip(model.memory_len())
+                    .map(|h| (h.features.clone(), Label::new(&h.object_id, &h.skill)))
+                    .collect();
+                for (features, label) in later {
+                    model.remember(&features, label)?;
+                }
+                habits.trained = Some(model);
+            }
+        }
+        Ok(habits)
+    }
+
+    /// Train the retrieval model (the paper's triplet MLP, `[learn.retrieval]`) on every
+    /// remembered choice this encoder can compare, and keep it in `habits/retrieval/`; later
+    /// sessions rank scenes with it. Needs two (object, skill) labels with two scenes each.
+    pub fn train(&mut self, config: &RetrievalConfig) -> Result<TrainReport, HabitsError> {
+        let samples: Vec<Sample> = self
+            .comparable()
+            .map(|h| Sample {
+                features: h.features.clone(),
+                label: Label::new(&h.object_id, &h.skill),
+            })
+            .collect();
+        let (model, report) = RetrievalModel::train(config, &samples)?;
+        model.save(&self.dir.join(RETRIEVAL_DIR))?;
+        self.trained = Some(model);
+        Ok(report)
+    }
+
+    /// Whether a trained retrieval model ranks the scenes.
+    pub fn is_trained(&self) -> bool {
+        self.trained.is_some()
     }
 
     /// Predict cursor starts on `maps` (`[learn.points]`) instead of reusing the remembered
@@ -228,6 +278,22 @@ impl Habits {
     /// The (object, skill) this participant chose in the most similar scene, among the
     /// `offered` objects, when it is confident enough (`min_confidence`); with its distance.
     pub fn suggest(&self, scene: &SceneFeatures, offered: &[String]) -> Option<(Suggested, f64)> {
+        if let Some(model) = &self.trained {
+            // The trained embedding's nearest neighbour, its confidence in triplet margins.
+            let s = model.suggest(&scene.0).ok()?;
+            let confidence = f64::from(s.confidence);
+            return (offered.contains(&s.label.object) && confidence >= self.config.min_confidence)
+                .then(|| {
+                    (
+                        Suggested {
+                            object_id: s.label.object,
+                            skill: s.label.skill,
+                            confidence,
+                        },
+                        f64::from(s.distance),
+                    )
+                });
+        }
         // The nearest observation of each (object, skill).
         let mut nearest: Vec<((&str, &str), f64)> = Vec::new();
         for h in self.comparable() {
@@ -368,6 +434,9 @@ impl Habits {
             .open(&path)
             .map_err(|e| fail(&path, e))?;
         writeln!(file, "{line}").map_err(|e| fail(&path, e))?;
+        if let Some(model) = self.trained.as_mut() {
+            model.remember(&habit.features, Label::new(&habit.object_id, &habit.skill))?;
+        }
         self.memory.push(habit);
         Ok(())
     }
@@ -486,6 +555,49 @@ mod tests {
         let again = Habits::open(&dir, "P", Box::new(MeanColour), config()).unwrap();
         assert_eq!(again.memory(), h.memory());
         assert!(dir.join("P/habits/0002.png").is_file());
+    }
+
+    #[test]
+    fn a_model_trained_on_the_habits_ranks_later_scenes_and_is_reloaded() {
+        let dir = temp("train");
+        let mut h = Habits::open(&dir, "P", Box::new(MeanColour), config()).unwrap();
+        for (i, rgb) in [[200, 20, 20], [190, 30, 20], [20, 20, 200], [25, 20, 190]]
+            .into_iter()
+            .enumerate()
+        {
+            let (object, skill) = if i < 2 {
+                ("mug", "pick")
+            } else {
+                ("sponge", "wipe")
+            };
+            let f = h.encode(&image(rgb)).unwrap();
+            h.remember(i as i64, "T", object, skill, Vec::new(), &f, b"png")
+                .unwrap();
+        }
+        let small = RetrievalConfig {
+            hidden: vec![16],
+            output: 8,
+            batch_size: 4,
+            epochs: 30,
+            ..RetrievalConfig::default()
+        };
+        h.train(&small).unwrap();
+        assert!(h.is_trained());
+        let reddish = h.encode(&image([195, 25, 22])).unwrap();
+        let (s, _) = h.suggest(&reddish, &offered()).unwrap();
+        assert_eq!((s.object_id.as_str(), s.skill.as_str()), ("mug", "pick"));
+        // Reopened: the trained model again, with a choice remembered after it.
+        let f = h.encode(&image([20, 200, 20])).unwrap();
+        h.remember(9, "T", "sponge", "wipe", Vec::new(), &f, b"png")
+            .unwrap();
+        let again = Habits::open(&dir, "P", Box::new(MeanColour), config()).unwrap();
+        assert!(again.is_trained());
+        assert_eq!(again.trained.as_ref().unwrap().memory_len(), 5);
+        // Too little to train on: named.
+        let mut one = Habits::open(&temp("one"), "P", Box::new(MeanColour), config()).unwrap();
+        one.remember(0, "T", "mug", "pick", Vec::new(), &reddish, b"png")
+            .unwrap();
+        assert!(one.train(&small).is_err());
     }
 
     #[test]
