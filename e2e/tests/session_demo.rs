@@ -211,6 +211,7 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
     eprintln!("first session's learning: {first_learning}");
     assert_eq!(first_learning["n_accepted"], 0, "nothing to suggest yet");
     let decoded_s = first_learning["selection_time_decoded_s"].as_f64().unwrap();
+    let default_travel = first_learning["cursor_distance_default"].as_f64().unwrap();
 
     // A server killed after the first step: its journal has the pick (and a torn line). A new
     // session reuses the stored models (no calibration) and resumes with the sponge in hand.
@@ -260,9 +261,12 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
         learned_s < decoded_s,
         "selection took {learned_s:.1} s with learning, {decoded_s:.1} s without"
     );
+    let learned_travel = learning["cursor_distance_learned"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no cursor started at a learned point: {learning}"));
     assert!(
-        learning["cursor_steps_learned"].as_f64().is_some(),
-        "no cursor started at a learned point: {learning}"
+        learned_travel < default_travel,
+        "the cursor travelled {learned_travel:.3} from learned starts, {default_travel:.3} from the defaults"
     );
 
     let _ = std::fs::remove_dir_all(&dir);

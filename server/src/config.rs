@@ -143,6 +143,10 @@ pub struct LearningConfig {
     /// A scene farther than this from every remembered one is new: nothing is proposed (it
     /// also caps the "nearest other choice" when there is only one).
     pub max_distance: f64,
+    /// The cursor starts at the remembered point found on this scene only when the match's
+    /// mean cosine similarity is at least this; a weaker match (bare table, where every cell
+    /// looks alike) keeps the remembered point as it was.
+    pub min_point_match: f64,
 }
 
 /// SSVEP dynamic stopping of the "what" flicker: decoded every `step_s` once `min_window_s`
@@ -496,6 +500,7 @@ impl SessionConfig {
             ("min_confidence", l.min_confidence, 0.0..=1.0),
             ("margin", l.margin, 1e-6..=2.0),
             ("max_distance", l.max_distance, 1e-6..=2.0),
+            ("min_point_match", l.min_point_match, -1.0..=1.0),
         ] {
             if !range.contains(&v) {
                 return Err((

@@ -153,7 +153,7 @@ fn a_scene_like_a_remembered_one_gets_its_choice_proposed() {
     // The cursor's start: the remembered point found on the new scene, against the point as it
     // was, in pixels from where the step's point really is.
     for split in [Split::Base, Split::Position] {
-        let (mut predicted_px, mut remembered_px, mut n) = (0.0, 0.0, 0);
+        let (mut predicted_px, mut remembered_px, mut n, mut n_found) = (0.0, 0.0, 0, 0);
         for o in observations.iter().filter(|o| o.split == split) {
             let Some(truth) = o.point_px else { continue };
             let features = habits.encode(&o.image).unwrap();
@@ -165,11 +165,16 @@ fn a_scene_like_a_remembered_one_gets_its_choice_proposed() {
                     |frac, z| Some([frac[0], frac[1], z]),
                 )
                 .unwrap();
-            let CursorStart::Predicted { position_m, .. } = start else {
-                panic!("{split:?} stage {}: not predicted: {start:?}", o.stage);
-            };
             let error = |p: [f64; 3]| (p[0] * w - truth[0]).hypot(p[1] * h - truth[1]);
-            predicted_px += error(position_m);
+            predicted_px += error(start.position_m());
+            if let CursorStart::Predicted { score, .. } = start {
+                n_found += 1;
+                eprintln!(
+                    "{split:?} stage {}: match {score:.2}, {:.1} px",
+                    o.stage,
+                    error(start.position_m())
+                );
+            }
             let plain = habits
                 .cursor_start(
                     &features,
@@ -183,10 +188,15 @@ fn a_scene_like_a_remembered_one_gets_its_choice_proposed() {
         }
         let (predicted_px, remembered_px) = (predicted_px / n as f64, remembered_px / n as f64);
         eprintln!(
-            "{split:?}: cursor start {predicted_px:.1} px from the point found on the scene, \
-             {remembered_px:.1} px as remembered ({n} starts)"
+            "{split:?}: cursor start {predicted_px:.1} px from the point found on the scene \
+             ({n_found} of {n} found, the others as remembered), {remembered_px:.1} px all as \
+             remembered"
         );
         assert!(n >= 10, "{split:?}: only {n} positions");
+        assert!(
+            n_found * 2 >= n,
+            "{split:?}: only {n_found} of {n} found on the scene"
+        );
         if split == Split::Position {
             assert!(
                 predicted_px < remembered_px,

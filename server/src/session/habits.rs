@@ -386,9 +386,14 @@ impl Habits {
                 }))
             })();
         match predicted {
-            Ok(Some(start)) => Some(start),
-            // Off the table (above the horizon) or the maps failed: the point as it was.
-            Ok(None) | Err(_) => Some(remembered),
+            Ok(Some(start @ CursorStart::Predicted { score, .. }))
+                if f64::from(score) >= self.config.min_point_match =>
+            {
+                Some(start)
+            }
+            // A weak match, off the table (above the horizon), or the maps failed: the point
+            // as it was.
+            Ok(_) | Err(_) => Some(remembered),
         }
     }
 
@@ -494,6 +499,7 @@ mod tests {
             min_confidence: 0.5,
             margin: 0.01,
             max_distance: 0.05,
+            min_point_match: 0.8,
         }
     }
 
