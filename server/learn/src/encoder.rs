@@ -47,36 +47,65 @@ pub struct OnnxEncoder {
     std: [f32; 3],
 }
 
+/// `path` when the model file is there, else the error naming it, the config `key` that names
+/// it and how to get it (checked before the runtime, so a missing model is reported as such).
+pub(crate) fn existing_model(path: PathBuf, key: &str) -> Result<PathBuf, LearnError> {
+    if path.is_file() {
+        return Ok(path);
+    }
+    Err(LearnError::ModelNotFound {
+        hint: noir_onnx::model_hint(&path, key),
+        path,
+    })
+}
+
+/// Load ONNX Runtime (once per process) and a session of the model at `path`, from `edited`
+/// bytes when given (a graph changed in memory), else from the file.
+pub(crate) fn load_session(
+    path: &Path,
+    edited: Option<&[u8]>,
+    onnxruntime: Option<&Path>,
+    intra_threads: usize,
+) -> Result<Session, LearnError> {
+    runtime::init(&runtime::locate(onnxruntime)?)?;
+    Session::builder()
+        .and_then(|b| b.with_optimization_level(GraphOptimizationLevel::Level3))
+        .and_then(|b| b.with_intra_threads(intra_threads))
+        .and_then(|b| match edited {
+            Some(bytes) => b.commit_from_memory(bytes),
+            None => b.commit_from_file(path),
+        })
+        .map_err(|source| LearnError::ModelLoad {
+            path: path.to_owned(),
+            source,
+        })
+}
+
+/// "efficientnet_lite0.onnx:features": the model's file name and the output used.
+pub(crate) fn model_name(path: &Path, output: &str) -> String {
+    let file = path.file_name().map_or_else(
+        || path.display().to_string(),
+        |f| f.to_string_lossy().into_owned(),
+    );
+    format!("{file}:{output}")
+}
+
 impl OnnxEncoder {
     /// Find ONNX Runtime, load the model, and check its input is an RGB image of the configured
     /// size and its output one vector.
     pub fn open(config: &EncoderConfig) -> Result<Self, LearnError> {
         config.validate()?;
-        let model_path = config.model_path();
-        // A missing model is reported as such even without the runtime.
-        if !model_path.is_file() {
-            return Err(LearnError::ModelNotFound {
-                hint: noir_onnx::model_hint(&model_path, "learn.encoder.model"),
-                path: model_path,
-            });
-        }
-        runtime::init(&runtime::locate(config.onnxruntime.as_deref())?)?;
-        let session = Session::builder()
-            .and_then(|b| b.with_optimization_level(GraphOptimizationLevel::Level3))
-            .and_then(|b| b.with_intra_threads(config.intra_threads))
-            .and_then(|b| b.commit_from_file(&model_path))
-            .map_err(|source| LearnError::ModelLoad {
-                path: model_path.clone(),
-                source,
-            })?;
+        let model_path = existing_model(config.model_path(), "learn.encoder.model")?;
+        let session = load_session(
+            &model_path,
+            None,
+            config.onnxruntime.as_deref(),
+            config.intra_threads,
+        )?;
         let (input_name, dim) = check_model(&session, &model_path, config)?;
-        let file = model_path.file_name().map_or_else(
-            || model_path.display().to_string(),
-            |f| f.to_string_lossy().into_owned(),
-        );
         Ok(Self {
             session,
-            name: format!("{file}:{}", config.output),
+            name: model_name(&model_path, &config.output),
             model_path,
             input_name,
             output_name: config.output.clone(),

@@ -18,13 +18,13 @@
 use std::path::PathBuf;
 
 use noir_onnx::image::resize_to_planar;
-use noir_onnx::{RgbImage, graph, runtime};
+use noir_onnx::{RgbImage, graph};
 use ort::session::Session;
-use ort::session::builder::GraphOptimizationLevel;
 use ort::value::Tensor;
 
 use crate::LearnError;
 use crate::config::{MapLayout, PointsConfig};
+use crate::encoder::{existing_model, load_session, model_name};
 
 fn map_error<T>(problem: String) -> Result<T, LearnError> {
     Err(LearnError::PointMap { problem })
@@ -361,13 +361,7 @@ impl OnnxFeatureMaps {
     /// Find ONNX Runtime, read the model, expose `config.output` and load it.
     pub fn open(config: &PointsConfig) -> Result<Self, LearnError> {
         config.validate()?;
-        let model_path = config.model_path();
-        if !model_path.is_file() {
-            return Err(LearnError::ModelNotFound {
-                hint: noir_onnx::model_hint(&model_path, "learn.points.model"),
-                path: model_path,
-            });
-        }
+        let model_path = existing_model(config.model_path(), "learn.points.model")?;
         let bytes = std::fs::read(&model_path).map_err(|e| LearnError::ModelFile {
             path: model_path.clone(),
             problem: e.to_string(),
@@ -379,15 +373,12 @@ impl OnnxFeatureMaps {
                 source,
             }
         })?;
-        runtime::init(&runtime::locate(config.onnxruntime.as_deref())?)?;
-        let session = Session::builder()
-            .and_then(|b| b.with_optimization_level(GraphOptimizationLevel::Level3))
-            .and_then(|b| b.with_intra_threads(config.intra_threads))
-            .and_then(|b| b.commit_from_memory(&edited))
-            .map_err(|source| LearnError::ModelLoad {
-                path: model_path.clone(),
-                source,
-            })?;
+        let session = load_session(
+            &model_path,
+            Some(&edited),
+            config.onnxruntime.as_deref(),
+            config.intra_threads,
+        )?;
         let input_name = match (&config.input, session.inputs.as_slice()) {
             (Some(name), inputs) if inputs.iter().any(|i| &i.name == name) => name.clone(),
             (None, [only]) => only.name.clone(),
@@ -407,13 +398,9 @@ impl OnnxFeatureMaps {
                 });
             }
         };
-        let file = model_path.file_name().map_or_else(
-            || model_path.display().to_string(),
-            |f| f.to_string_lossy().into_owned(),
-        );
         Ok(Self {
             session,
-            name: format!("{file}:{}", config.output),
+            name: model_name(&model_path, &config.output),
             model_path,
             input_name,
             config: config.clone(),
