@@ -161,8 +161,6 @@ pub struct RoundRecord {
     /// What the learner proposed, and whether it was accepted.
     pub suggested: Option<Suggested>,
     pub accepted: bool,
-    /// The skill's outcome ("completed", "interrupted", "failed: ...").
-    pub outcome: String,
 }
 
 /// One cursor run for a position parameter.
@@ -188,11 +186,20 @@ impl CursorRecord {
     }
 }
 
+#[derive(Debug)]
+struct RoundScene {
+    features: SceneFeatures,
+    image: RgbImage,
+    png: axum::body::Bytes,
+}
+
 /// The round being decided or run, as the driver follows it.
 #[derive(Debug)]
 struct Round {
     record: RoundRecord,
-    scene: Option<(SceneFeatures, axum::body::Bytes)>,
+    /// The round's scene: its features, its image, and the PNG it came from (kept with the
+    /// habit).
+    scene: Option<RoundScene>,
     positions: Vec<ChosenPosition>,
 }
 
@@ -312,6 +319,16 @@ impl std::fmt::Debug for Runner {
             .field("task", &self.task.name)
             .field("stage", &self.session.stage())
             .finish_non_exhaustive()
+    }
+}
+
+/// The loop's settings from `[session]`; `suggestions`: ask the learner first each round.
+fn loop_config(cfg: &SessionConfig, suggestions: bool) -> LoopConfig {
+    LoopConfig {
+        max_alternatives: cfg.max_alternatives,
+        // One object per flicker frequency; more are offered page by page.
+        targets: cfg.freqs_hz.len(),
+        suggestions,
     }
 }
 
@@ -534,14 +551,8 @@ impl Runner {
                     (sim, Box::new(camera))
                 }
             };
-        let session = Session::new(LoopConfig {
-            max_alternatives: cfg.max_alternatives,
-            // One object per flicker frequency; more are offered page by page.
-            targets: cfg.freqs_hz.len(),
-            // Until `with_habits` gives it the learner.
-            suggestions: false,
-        })
-        .map_err(|e| fail(e.to_string()))?;
+        // Suggestions once `with_habits` gives it the learner.
+        let session = Session::new(loop_config(&cfg, false)).map_err(|e| fail(e.to_string()))?;
         let summary = ModelSummary::of(&models).with_ssvep(&models, cfg.ssvep_method);
         let now = hub.now_us();
         let status = SessionStatus {
@@ -638,14 +649,11 @@ impl Runner {
                     h.encoder_name(),
                     h.points_status()
                 );
-                self.session = Session::new(LoopConfig {
-                    max_alternatives: self.cfg.max_alternatives,
-                    targets: self.cfg.freqs_hz.len(),
-                    suggestions: true,
-                })
-                .map_err(|e| SessionFailure::Task {
-                    task: self.task.name.clone(),
-                    reason: e.to_string(),
+                self.session = Session::new(loop_config(&self.cfg, true)).map_err(|e| {
+                    SessionFailure::Task {
+                        task: self.task.name.clone(),
+                        reason: e.to_string(),
+                    }
                 })?;
                 self.habits = Some(Box::new(h));
             }
@@ -830,9 +838,16 @@ impl Runner {
                 .and_then(|info| self.stimulus.scene_png(info.scene_id))?;
             let encoded = RgbImage::decode_png(&png, std::path::Path::new("the current scene"))
                 .map_err(|e| e.to_string())
-                .and_then(|image| habits.encode(&image).map_err(|e| e.to_string()));
+                .and_then(|image| match habits.encode(&image) {
+                    Ok(features) => Ok((features, image)),
+                    Err(e) => Err(e.to_string()),
+                });
             match encoded {
-                Ok(features) => Some((features, png)),
+                Ok((features, image)) => Some(RoundScene {
+                    features,
+                    image,
+                    png,
+                }),
                 Err(e) => {
                     self.hub.log(
                         LogLevel::Warn,
@@ -850,7 +865,6 @@ impl Runner {
                 skill: None,
                 suggested: None,
                 accepted: false,
-                outcome: String::new(),
             },
             scene,
             positions: Vec::new(),
@@ -864,10 +878,9 @@ impl Runner {
             (
                 Some(habits),
                 Some(Round {
-                    scene: Some((features, _)),
-                    ..
+                    scene: Some(scene), ..
                 }),
-            ) => habits.suggest(features, &offered),
+            ) => habits.suggest(&scene.features, &offered),
             _ => None,
         };
         let suggested = found.map(|(s, distance)| {
@@ -885,18 +898,14 @@ impl Runner {
         Event::Suggestion { suggested }
     }
 
-    /// The round's skill ended with `outcome`: recorded, and remembered when it completed.
+    /// The round's skill ended with `outcome` (as `log.skills` records it): the round is
+    /// recorded, and remembered when the skill completed.
     fn end_round(&mut self, outcome: &SkillOutcome) {
-        let Some(mut round) = self.round.take() else {
+        let Some(round) = self.round.take() else {
             return;
         };
-        round.record.outcome = match outcome {
-            SkillOutcome::Completed => "completed".into(),
-            SkillOutcome::Interrupted => "interrupted".into(),
-            SkillOutcome::Failed { reason } => format!("failed: {reason}"),
-        };
         let rec = &round.record;
-        if let (SkillOutcome::Completed, Some(habits), Some((features, png)), Some(o), Some(k)) = (
+        if let (SkillOutcome::Completed, Some(habits), Some(scene), Some(o), Some(k)) = (
             outcome,
             self.habits.as_mut(),
             &round.scene,
@@ -910,8 +919,8 @@ impl Runner {
                 o,
                 k,
                 round.positions.clone(),
-                features,
-                png,
+                &scene.features,
+                &scene.png,
             ) {
                 self.hub.log(
                     LogLevel::Warn,
@@ -929,7 +938,7 @@ impl Runner {
             (
                 Some(habits),
                 Some(Round {
-                    scene: Some((features, png)),
+                    scene: Some(scene),
                     record:
                         RoundRecord {
                             object_id: Some(o),
@@ -938,13 +947,12 @@ impl Runner {
                         },
                     ..
                 }),
-            ) => {
-                let image =
-                    RgbImage::decode_png(png, std::path::Path::new("the current scene")).ok();
-                habits.cursor_start(features, image.as_ref(), (o, k, param), |frac, z_m| {
-                    self.view.unproject_at_height(ASPECT, frac, z_m)
-                })
-            }
+            ) => habits.cursor_start(
+                &scene.features,
+                Some(&scene.image),
+                (o, k, param),
+                |frac, z_m| self.view.unproject_at_height(ASPECT, frac, z_m),
+            ),
             _ => None,
         };
         match learned {
@@ -1147,6 +1155,14 @@ impl Runner {
                 queue = restart.into();
                 continue;
             }
+            // A round starts with the learner's question, or with the first flicker.
+            if matches!(
+                command,
+                Command::Suggest { .. } | Command::DecodeObject { .. }
+            ) && self.round.is_none()
+            {
+                self.begin_round();
+            }
             let event = match command {
                 Command::Finished => {
                     self.log.solved = true;
@@ -1160,18 +1176,8 @@ impl Runner {
                     ));
                     return Ok(());
                 }
-                Command::Suggest { objects } => {
-                    if self.round.is_none() {
-                        self.begin_round();
-                    }
-                    self.suggest(&objects)
-                }
-                Command::DecodeObject { objects } => {
-                    if self.round.is_none() {
-                        self.begin_round();
-                    }
-                    self.decode_object(&objects).await?
-                }
+                Command::Suggest { objects } => self.suggest(&objects),
+                Command::DecodeObject { objects } => self.decode_object(&objects).await?,
                 Command::Confirm { proposal } => self.confirm(&proposal).await?,
                 Command::DecodeSkill { object_id, skills } => {
                     self.decode_choice(

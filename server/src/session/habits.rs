@@ -46,8 +46,9 @@ pub enum HabitsError {
         line: usize,
         reason: String,
     },
-    #[error("the image encoder: {0}")]
-    Encoder(#[from] LearnError),
+    /// The encoder, the feature maps or the trained retrieval model.
+    #[error("learning: {0}")]
+    Learn(#[from] LearnError),
 }
 
 /// A position the participant chose for a skill's parameter.
