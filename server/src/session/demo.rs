@@ -360,6 +360,45 @@ async fn run_person(
     finish(handle, opts, result).await
 }
 
+/// Shuts the server down on SIGINT or SIGTERM; the task ends with the returned guard.
+fn stop_on_signals(hub: Arc<crate::hub::Hub>) -> Option<AbortOnDrop> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let (mut interrupt, mut terminate) = match (
+        signal(SignalKind::interrupt()),
+        signal(SignalKind::terminate()),
+    ) {
+        (Ok(i), Ok(t)) => (i, t),
+        (Err(e), _) | (_, Err(e)) => {
+            hub.log(
+                LogLevel::Warn,
+                format!("demo: cannot listen for SIGINT / SIGTERM: {e}"),
+            );
+            return None;
+        }
+    };
+    Some(AbortOnDrop(tokio::spawn(async move {
+        tokio::select! {
+            _ = interrupt.recv() => {}
+            _ = terminate.recv() => {}
+        }
+        hub.log(
+            LogLevel::Warn,
+            "demo: a stop signal: the session stops".into(),
+        );
+        hub.begin_shutdown();
+    })))
+}
+
+/// A task aborted when this is dropped.
+#[derive(Debug)]
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
 async fn session(
     config: &Config,
     opts: &DemoOptions,
@@ -370,6 +409,9 @@ async fn session(
     let hub = Arc::clone(handle.hub());
     let stimulus = Arc::clone(handle.stimulus());
     let live = Arc::clone(handle.live());
+    // SIGINT / SIGTERM stop the loop (a running skill is halted first) and the report is
+    // still written.
+    let _signals = stop_on_signals(Arc::clone(&hub));
     let deadline = tokio::time::Instant::now() + opts.page_timeout;
     while hub.participant_ids().is_empty() {
         if tokio::time::Instant::now() > deadline {
@@ -401,6 +443,8 @@ async fn session(
     script.first_look_wrong = opts.first_look_wrong.clone();
     script.clench_during = opts.clench_during;
     let journal = super::journal::path_for(&opts.report_dir, &task.name);
+    // The dashboard's controls reach this loop as they reach one it started.
+    let inputs = handle.sessions().attach("demo").ok_or(DemoError::Refused)?;
     let runner = Runner::new(
         hub,
         stimulus,
@@ -413,7 +457,8 @@ async fn session(
     )?
     .with_robot(robot)?
     .with_journal(journal)?
-    .with_habits(super::open_habits(config, opts.participant.name()))?;
+    .with_habits(super::open_habits(config, opts.participant.name()))?
+    .with_inputs(inputs);
     let (log, result) = runner.run().await;
     Ok((log, result.err().map(|e| e.to_string())))
 }

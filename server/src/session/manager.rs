@@ -69,6 +69,21 @@ impl SessionManager {
         self.running().is_some()
     }
 
+    /// Take the session slot for a loop started elsewhere (`noir demo`), so the dashboard's
+    /// Stop, Pause, Resume and Override reach it: the receiver of those commands, or `None`
+    /// when a session runs already. The slot is free again once the receiver is dropped.
+    pub fn attach(&self, who: &str) -> Option<mpsc::UnboundedReceiver<Input>> {
+        let mut running = self.running();
+        if running.as_ref().is_some_and(|tx| !tx.is_closed()) {
+            drop(running);
+            self.refuse(who, "attach", "a session is running");
+            return None;
+        }
+        let (tx, rx) = mpsc::unbounded_channel();
+        *running = Some(tx);
+        Some(rx)
+    }
+
     /// Waits until no session runs, then how the last one ended.
     pub async fn wait_finished(&self) -> Option<Finished> {
         while self.running().as_ref().is_some_and(|tx| !tx.is_closed()) {
