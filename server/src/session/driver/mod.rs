@@ -570,6 +570,11 @@ impl Runner {
         self.rest();
         self.flush_records();
         self.ctx.log.end_us = self.ctx.now();
+        // Named by the stream itself once it has opened: a session on stored models starts
+        // before the source has said what it is (the replay participant names its sets).
+        if let Some(info) = self.ctx.live.eeg().info() {
+            self.ctx.log.eeg_source = info.name;
+        }
         (self.ctx.log, result)
     }
 

@@ -179,4 +179,94 @@ mod tests {
         let err = live_signal(&window(short, 2, 250.0), 2, 0.5).unwrap_err();
         assert!(err.contains("a gap: 60 samples where 125"), "{err}");
     }
+
+    /// Two channels at 250 Hz, `n` frames from `t0_us`, amplitude `a` (a NaN on channel 1 when
+    /// `nan`).
+    fn frames(n: usize, t0_us: i64, a: f32, nan: bool) -> (Vec<f32>, Vec<i64>) {
+        let mut data = Vec::new();
+        let mut t_us = Vec::new();
+        for i in 0..n {
+            let x = a * (((i * 7) % 11) as f32 - 5.0);
+            data.push(x);
+            data.push(if nan { f32::NAN } else { -x });
+            t_us.push(t0_us + (i as i64) * 4_000);
+        }
+        (data, t_us)
+    }
+
+    fn emg_model() -> EmgModel {
+        EmgModel {
+            model: noir_decode::emg::FittedClench {
+                model_version: 1,
+                n_channels: 2,
+                threshold: 100.0,
+                max_rest: 50.0,
+                min_clench: 150.0,
+            },
+            margin: 3.0,
+        }
+    }
+
+    fn stream(data: &[f32], t_us: &[i64]) -> EegStream {
+        let info = crate::acquisition::replay::StreamInfo {
+            name: "test".into(),
+            n_channels: 2,
+            sfreq_hz: 250.0,
+            ch_names: vec!["C3".into(), "C4".into()],
+        };
+        EegStream::holding(&info, data, t_us)
+    }
+
+    #[test]
+    fn a_clench_is_read_from_a_live_window() {
+        // Variance of the pattern ×1: 10; ×10: 1000 (over the threshold of 100).
+        let (data, t_us) = frames(250, 0, 10.0, false);
+        let eeg = stream(&data, &t_us);
+        let mut m = ClenchMonitor::new(emg_model(), 0.5, 0);
+        match m.judge(&eeg, 1_000_000) {
+            Judgement::Clench {
+                score,
+                window_end_us,
+            } => {
+                assert!(score > 1.0);
+                assert_eq!(window_end_us, 249 * 4_000);
+            }
+            other => panic!("{other:?}"),
+        }
+        // Nothing new: nothing judged twice.
+        assert_eq!(m.judge(&eeg, 1_010_000), Judgement::NothingNew);
+    }
+
+    #[test]
+    fn a_nan_channel_halts_the_robot_after_one_second_on_a_virtual_clock() {
+        let (data, t_us) = frames(250, 0, 1.0, true);
+        let eeg = stream(&data, &t_us);
+        let mut m = ClenchMonitor::new(emg_model(), 0.5, 0);
+        let Judgement::Invalid(why) = m.judge(&eeg, 996_000) else {
+            panic!("a NaN window was judged");
+        };
+        // The ring keeps a NaN frame out as a gap (`live_signal` names a NaN that gets in).
+        assert!(why.contains("gap"), "{why}");
+        assert_eq!(m.starved(EMG_VALID_WITHIN_US), None);
+        let halt = m.starved(EMG_VALID_WITHIN_US + 1).unwrap();
+        assert!(
+            halt.contains("no valid EMG judgement") && halt.contains(&why),
+            "{halt}"
+        );
+    }
+
+    #[test]
+    fn a_stalled_stream_halts_the_robot_after_one_second_on_a_virtual_clock() {
+        let (data, t_us) = frames(250, 0, 1.0, false);
+        let eeg = stream(&data, &t_us);
+        let mut m = ClenchMonitor::new(emg_model(), 0.5, 0);
+        assert!(matches!(m.judge(&eeg, 1_000_000), Judgement::Rest { .. }));
+        // No sample arrives after that: the last valid judgement ages.
+        for now_us in [1_500_000, 2_000_000] {
+            assert_eq!(m.judge(&eeg, now_us), Judgement::NothingNew);
+            assert_eq!(m.starved(now_us), None);
+        }
+        let halt = m.starved(2_000_001).unwrap();
+        assert!(halt.contains("no new EEG arrived"), "{halt}");
+    }
 }
