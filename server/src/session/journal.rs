@@ -22,6 +22,17 @@ pub enum Entry {
         t_server_us: i64,
         server_run_id: String,
     },
+    /// A skill was halted before its end (a clench, a stop, a loss, its time limit): not run
+    /// again on a resume, kept so the record says what the robot was doing.
+    Interrupted {
+        step: usize,
+        object_id: String,
+        command: SkillCommand,
+        /// How it ended ("interrupted", "timed out …").
+        outcome: String,
+        t_server_us: i64,
+        server_run_id: String,
+    },
     /// The goal holds: a later session of this task starts afresh.
     Done { t_server_us: i64 },
 }
@@ -87,8 +98,11 @@ pub fn read(path: &Path) -> Result<Vec<Entry>, JournalError> {
     Ok(entries)
 }
 
-/// Append one entry and flush it to disk.
+/// Append one entry and flush it to disk: the line goes out in one write, after a torn last
+/// line (the server killed while writing it) has been cut off, so a new line never lands on a
+/// torn one.
 pub fn append(path: &Path, entry: &Entry) -> Result<(), JournalError> {
+    use std::io::{Read as _, Seek as _, SeekFrom};
     let fail = |e: &dyn std::fmt::Display| JournalError::Io {
         path: path.to_owned(),
         reason: e.to_string(),
@@ -98,11 +112,28 @@ pub fn append(path: &Path, entry: &Entry) -> Result<(), JournalError> {
     }
     let mut file = std::fs::OpenOptions::new()
         .create(true)
+        .read(true)
         .append(true)
         .open(path)
         .map_err(|e| fail(&e))?;
-    let line = serde_json::to_string(entry).map_err(|e| fail(&e))?;
-    writeln!(file, "{line}").map_err(|e| fail(&e))?;
+    let len = file.metadata().map_err(|e| fail(&e))?.len();
+    if len > 0 {
+        let mut last = [0u8; 1];
+        file.seek(SeekFrom::Start(len - 1)).map_err(|e| fail(&e))?;
+        file.read_exact(&mut last).map_err(|e| fail(&e))?;
+        if last[0] != b'\n' {
+            // Keep everything up to the last whole line.
+            let mut text = Vec::new();
+            file.seek(SeekFrom::Start(0)).map_err(|e| fail(&e))?;
+            file.read_to_end(&mut text).map_err(|e| fail(&e))?;
+            let keep = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+            file.set_len(keep as u64).map_err(|e| fail(&e))?;
+            tracing::warn!(path = %path.display(), "journal: a torn last line was cut off");
+        }
+    }
+    let mut line = serde_json::to_string(entry).map_err(|e| fail(&e))?;
+    line.push('\n');
+    file.write_all(line.as_bytes()).map_err(|e| fail(&e))?;
     file.sync_data().map_err(|e| fail(&e))
 }
 
@@ -176,6 +207,11 @@ mod tests {
         drop(f);
         let entries = read(&path).unwrap();
         assert_eq!(entries.len(), 1);
+        // The next append cuts the torn line off first: every line reads.
+        append(&path, &completed(1, &task.solution[1])).unwrap();
+        assert_eq!(read(&path).unwrap().len(), 2);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text.lines().count(), 2, "{text}");
         let mut sim = FrankaSim::new(&task.scene).unwrap();
         assert_eq!(replay(&path, &mut sim, &entries).unwrap(), 1);
         assert_eq!(sim.state().held_object.as_deref(), Some("sponge.n.01_1"));

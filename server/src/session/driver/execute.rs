@@ -246,16 +246,26 @@ impl Runner {
             ));
         }
         self.ctx.info(format!("session execute: {skill} {text}"));
-        if outcome == SkillOutcome::Completed {
-            self.ctx
-                .journal(&crate::session::journal::Entry::Completed {
-                    step,
-                    object_id: object_id.to_owned(),
-                    command: command.clone(),
-                    t_server_us: end_us,
-                    server_run_id: self.ctx.hub.run_id().to_owned(),
-                });
-        }
+        let run_id = self.ctx.hub.run_id().to_owned();
+        let entry = if outcome == SkillOutcome::Completed {
+            crate::session::journal::Entry::Completed {
+                step,
+                object_id: object_id.to_owned(),
+                command: command.clone(),
+                t_server_us: end_us,
+                server_run_id: run_id,
+            }
+        } else {
+            crate::session::journal::Entry::Interrupted {
+                step,
+                object_id: object_id.to_owned(),
+                command: command.clone(),
+                outcome: text.clone(),
+                t_server_us: end_us,
+                server_run_id: run_id,
+            }
+        };
+        self.ctx.journal(&entry);
         if let Some(last) = self.ctx.status.skills.last_mut() {
             *last = format!("{skill} on {}: {text}", short(object_id));
         }
