@@ -1,10 +1,15 @@
 //! [`RosBackend`]: NOIR's [`RobotBackend`] for a real robot behind ROS. Commands are validated
 //! here first (an invalid one is never published), sent as a goal to the lab's controller,
 //! and its status messages drive [`SkillStatus`]. A stop goes out at once on its own task so it
-//! never waits behind a goal.
+//! never waits behind a goal, and a skill counts as stopped only once the controller says so.
+//! A heartbeat goes out from connect until drop: the controller's deadman halts the robot when
+//! it stops (a killed or hung server), docs/robot-bridge.md.
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
+
+use futures_util::FutureExt;
 
 use noir_robot::backend::{JointState, RobotBackend, RobotState, SkillStatus};
 use noir_robot::skills::{self, RobotKind, SkillCommand, SkillName, SkillSchema, Workspace};
@@ -15,7 +20,7 @@ use tokio::task::JoinHandle;
 use crate::config::{ResolvedTopics, RosConfig};
 use crate::error::RosError;
 use crate::link::Link;
-use crate::msgs::{PoseStamped, now_stamp};
+use crate::msgs::{Header, PoseStamped, now_stamp};
 use crate::wire::{ControllerState, GoalMessage, StatusMessage, pose_goal};
 
 /// What the background tasks and the caller share.
@@ -24,8 +29,11 @@ struct Inner {
     status: SkillStatus,
     /// The goal in flight or the last one, and its skill.
     goal: Option<(String, SkillName)>,
-    /// Whether NOIR interrupted the current goal (later "running" reports are then stale).
+    /// Whether NOIR asked the controller to stop the current goal (or gave it up): it is not
+    /// sent again, and it is stopped once the controller reports it ended (`ended_there`).
     interrupted_here: bool,
+    /// When the current goal's first stop was asked for (for the log's confirmation time).
+    stop_asked_at: Option<Instant>,
     /// Whether the controller has sent any status for the current goal (it has the goal).
     acked: bool,
     /// Whether the controller has reported the current goal finished, stopped or aborted.
@@ -44,6 +52,7 @@ impl Default for Inner {
             status: SkillStatus::Idle,
             goal: None,
             interrupted_here: false,
+            stop_asked_at: None,
             acked: false,
             ended_there: false,
             held_object: None,
@@ -62,6 +71,8 @@ pub(crate) struct Shared {
     inner: Mutex<Inner>,
     changed: Condvar,
     notify: Notify,
+    /// Heartbeats published (outside the mutex: 10 a second).
+    heartbeats_sent: AtomicU64,
 }
 
 impl Shared {
@@ -89,6 +100,33 @@ impl Shared {
         g.goal.as_ref().is_some_and(|(id, _)| id == goal_id)
     }
 
+    /// Blocks the thread until `done` holds or `timeout` passes; true if it holds.
+    fn block_until(&self, timeout: Duration, done: impl Fn(&Inner) -> bool) -> bool {
+        let deadline = Instant::now() + timeout;
+        let mut g = self.lock();
+        while !done(&g) {
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            g = match self.changed.wait_timeout(g, deadline - now) {
+                Ok((g, _)) => g,
+                Err(p) => p.into_inner().0,
+            };
+        }
+        true
+    }
+
+    /// Marks the current goal `goal_id` as one NOIR wants stopped; false if it is not current.
+    fn ask_stop(g: &mut Inner, goal_id: &str) -> bool {
+        if !Self::is_goal(g, goal_id) {
+            return false;
+        }
+        g.interrupted_here = true;
+        g.stop_asked_at.get_or_insert_with(Instant::now);
+        true
+    }
+
     /// Waits until `done` holds or `timeout` passes; true if it holds.
     async fn wait_until(&self, timeout: Duration, done: impl Fn(&Inner) -> bool) -> bool {
         let deadline = tokio::time::Instant::now() + timeout;
@@ -106,9 +144,12 @@ impl Shared {
         }
     }
 
-    /// The goal could not be delivered: it ends as interrupted on waypoint 0 and the error is
-    /// kept for [`RosBackend::last_error`].
+    /// The goal could not be delivered (never acknowledged, or the link failed): it ends as
+    /// interrupted on waypoint 0, the error is kept for [`RosBackend::last_error`], and it
+    /// counts as a goal to stop (the caller sends the stop: a controller that got it without
+    /// its acknowledgement reaching us must not run it).
     fn fail(&self, goal_id: &str, e: RosError) {
+        tracing::warn!(goal_id, error = %e, "ROS goal given up");
         let mut g = self.lock();
         if let Some((id, skill)) = &g.goal
             && id == goal_id
@@ -119,13 +160,55 @@ impl Shared {
                 waypoint: 0,
             };
         }
+        Self::ask_stop(&mut g, goal_id);
         g.last_error = Some(e);
         drop(g);
         self.wake();
     }
 
+    /// A stop of `goal_id` repeated for `waited_s` without the controller reporting the goal
+    /// ended. Acknowledged: it may still be moving, so the status stays `Running` (the stop
+    /// is unconfirmed, [`RosBackend::stop_confirmed`]). Never acknowledged: no sign that any
+    /// controller has it, so it ends interrupted on waypoint 0 like a goal given up.
+    fn stop_unanswered(&self, goal_id: &str, topics: &ResolvedTopics, waited_s: f64) {
+        let mut g = self.lock();
+        if !Self::is_goal(&g, goal_id) || g.ended_there {
+            return;
+        }
+        if g.acked {
+            tracing::warn!(
+                goal_id,
+                waited_s,
+                "the controller has not confirmed the stop: the robot may still be moving"
+            );
+            g.last_error = Some(RosError::NoController {
+                topic: topics.stop.clone(),
+                waited_s,
+            });
+        } else {
+            tracing::warn!(
+                goal_id,
+                waited_s,
+                "no controller acknowledged the goal or its stop"
+            );
+            if let (SkillStatus::Running { .. }, Some((_, skill))) = (&g.status, &g.goal) {
+                g.status = SkillStatus::Interrupted {
+                    skill: *skill,
+                    waypoint: 0,
+                };
+            }
+            g.last_error = Some(RosError::NoController {
+                topic: topics.command.clone(),
+                waited_s,
+            });
+        }
+        drop(g);
+        self.wake();
+    }
+
     /// The link has gone (connection closed): a running goal's fate is unknown, so it ends
-    /// as interrupted where it was last reported, with the reason kept.
+    /// as interrupted where it was last reported, with the reason kept. (The robot halts by
+    /// the controller's deadman: the heartbeat does not reach it over a closed link either.)
     pub(crate) fn link_lost(&self, e: RosError) {
         let mut g = self.lock();
         if let SkillStatus::Running {
@@ -230,6 +313,13 @@ impl Shared {
         g.acked = true;
         if !matches!(msg.state, ControllerState::Running { .. }) {
             g.ended_there = true;
+            if let Some(t) = g.stop_asked_at.filter(|_| g.interrupted_here) {
+                tracing::debug!(
+                    goal_id = msg.goal_id,
+                    after_ms = t.elapsed().as_secs_f64() * 1e3,
+                    "the controller confirmed the stop"
+                );
+            }
         }
         let last_waypoint = match g.status {
             SkillStatus::Running { waypoint, .. } | SkillStatus::Interrupted { waypoint, .. } => {
@@ -242,6 +332,8 @@ impl Shared {
                 waypoint,
                 n_waypoints,
             } => {
+                // Progress is reported while a stop is on its way too: the robot is moving
+                // until the controller says it stopped.
                 if g.status.is_running() {
                     g.status = SkillStatus::Running {
                         skill,
@@ -254,12 +346,31 @@ impl Shared {
                 g.held_object = held_object.clone();
                 // Interrupted here and done there (the stop crossed the finish): the robot has
                 // stopped either way; keep the interruption the session asked for.
-                if !g.interrupted_here {
-                    g.status = SkillStatus::Done { skill, held_object };
-                }
+                g.status = if g.interrupted_here {
+                    SkillStatus::Interrupted {
+                        skill,
+                        waypoint: last_waypoint,
+                    }
+                } else {
+                    SkillStatus::Done { skill, held_object }
+                };
             }
-            ControllerState::Interrupted { waypoint } => {
+            ControllerState::Interrupted { waypoint, reason } => {
                 g.status = SkillStatus::Interrupted { skill, waypoint };
+                // Stopped without NOIR asking (its deadman, the lab's e-stop): say why.
+                if !g.interrupted_here
+                    && let Some(reason) = reason
+                {
+                    tracing::warn!(
+                        goal_id = msg.goal_id,
+                        reason,
+                        "the controller stopped the skill"
+                    );
+                    g.last_error = Some(RosError::Stopped {
+                        goal_id: msg.goal_id,
+                        reason,
+                    });
+                }
             }
             ControllerState::Aborted { reason } => {
                 g.status = SkillStatus::Interrupted {
@@ -295,6 +406,8 @@ pub struct LinkStats {
     pub statuses_received: u64,
     /// Of those, the ones about another goal.
     pub statuses_ignored: u64,
+    /// Heartbeats published since connecting.
+    pub heartbeats_sent: u64,
 }
 
 /// A robot behind ROS (see the crate docs and docs/robot-bridge.md for the wire).
@@ -308,15 +421,82 @@ pub struct RosBackend {
     goals: mpsc::UnboundedSender<Outgoing>,
     stops: mpsc::UnboundedSender<Option<String>>,
     tasks: Vec<JoinHandle<()>>,
+    /// The runtime it was connected on: a drop mid-skill repeats its stop there.
+    runtime: tokio::runtime::Handle,
     run_id: u128,
     goals_sent: u64,
     started: Instant,
 }
 
+/// How long a drop mid-skill blocks for the controller to confirm its stop (at most
+/// `wait_for_controller_s`); the stop goes on being repeated on the runtime after that.
+const DROP_CONFIRM_WAIT: Duration = Duration::from_millis(500);
+
+/// Dropped while NOIR's goal may be moving the robot (running, or a stop not yet confirmed):
+/// a stop goes out before the tasks end. On ROS 1 it is queued for the controller's connection
+/// here and now (the publish is ready at once), so it leaves even if no task runs again (a
+/// runtime shutting down); then it is repeated on the runtime until the controller confirms or
+/// `wait_for_controller_s` passes. If the controller acknowledged the goal, the drop waits up
+/// to 0.5 s for it to confirm, where blocking is allowed (not on a current-thread runtime,
+/// where it would starve the very tasks that read the answer). The heartbeat ends with the
+/// drop, so the controller's deadman halts the robot anyway should every stop be lost.
 impl Drop for RosBackend {
     fn drop(&mut self) {
+        let (goal_id, acked) = {
+            let mut g = self.shared.lock();
+            let moving = !g.ended_there && (g.status.is_running() || g.interrupted_here);
+            let goal_id = match g.goal.clone() {
+                Some((id, _)) if moving => Shared::ask_stop(&mut g, &id).then_some(id),
+                _ => None,
+            };
+            (goal_id, g.acked)
+        };
         for t in &self.tasks {
             t.abort();
+        }
+        let Some(goal_id) = goal_id else { return };
+        self.shared.wake();
+        tracing::info!(goal_id, "ROS backend dropped mid-skill: stopping the robot");
+        let sent = match self.link.publish_stop(&self.topics.stop).now_or_never() {
+            Some(Ok(())) => true,
+            Some(Err(e)) => {
+                tracing::warn!(error = %e, "the stop on drop could not be published");
+                false
+            }
+            None => false,
+        };
+        let wait = Duration::from_secs_f64(self.config.wait_for_controller_s);
+        let period = Duration::from_secs_f64(self.config.goal_resend_s);
+        self.runtime.spawn(repeat_stop(
+            self.link.clone(),
+            self.shared.clone(),
+            Some(goal_id.clone()),
+            self.topics.clone(),
+            (wait, period),
+            sent,
+        ));
+        let id = goal_id.as_str();
+        let ended = |g: &Inner| !Shared::is_goal(g, id) || g.ended_there;
+        // A controller that never answered the goal is not waited for.
+        let wait = if acked {
+            wait.min(DROP_CONFIRM_WAIT)
+        } else {
+            Duration::ZERO
+        };
+        let confirmed = match tokio::runtime::Handle::try_current().map(|h| h.runtime_flavor()) {
+            Ok(tokio::runtime::RuntimeFlavor::MultiThread) => {
+                tokio::task::block_in_place(|| self.shared.block_until(wait, ended))
+            }
+            Ok(_) => false,
+            Err(_) => self.shared.block_until(wait, ended),
+        };
+        if confirmed {
+            tracing::info!(goal_id, "the controller confirmed the stop on drop");
+        } else {
+            tracing::warn!(
+                goal_id,
+                "the stop on drop is not confirmed yet (still repeated; the deadman is the backstop)"
+            );
         }
     }
 }
@@ -330,11 +510,23 @@ impl RosBackend {
         let link = Arc::new(Link::connect(&config, &topics, shared.clone()).await?);
         let (goals, goal_rx) = mpsc::unbounded_channel();
         let (stops, stop_rx) = mpsc::unbounded_channel();
+        let run_id = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis())
+            .unwrap_or(0);
         let tasks = vec![
+            tokio::spawn(send_heartbeats(
+                link.clone(),
+                shared.clone(),
+                topics.heartbeat.clone(),
+                Duration::from_secs_f64(config.heartbeat_period_s),
+                format!("noir-{run_id}"),
+            )),
             tokio::spawn(send_goals(
                 link.clone(),
                 shared.clone(),
                 goal_rx,
+                stops.clone(),
                 topics.clone(),
                 config.clone(),
             )),
@@ -342,15 +534,12 @@ impl RosBackend {
                 link.clone(),
                 shared.clone(),
                 stop_rx,
-                topics.stop.clone(),
+                topics.clone(),
                 config.clone(),
             )),
         ];
-        let run_id = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_millis())
-            .unwrap_or(0);
         Ok(RosBackend {
+            runtime: tokio::runtime::Handle::current(),
             workspace: config.workspace(),
             config,
             topics,
@@ -380,6 +569,18 @@ impl RosBackend {
         self.shared.lock().acked
     }
 
+    /// Whether the controller has confirmed the stop NOIR asked for the current goal: false
+    /// from the stop ([`RobotBackend::interrupt`], a goal given up unacknowledged, the drop)
+    /// until the controller reports the goal ended (`interrupted`, `done` or `aborted`); true
+    /// when no stop was asked for. After `interrupt` the status stays `Running` while this is
+    /// false (an unconfirmed stop is not a stopped robot), so a new goal is refused as `Busy`.
+    /// A goal given up unacknowledged is `Interrupted` at waypoint 0 with this still false: no
+    /// controller said it had the goal, nor that it stopped.
+    pub fn stop_confirmed(&self) -> bool {
+        let g = self.shared.lock();
+        !g.interrupted_here || g.ended_there
+    }
+
     /// The last problem on the link (undeliverable goal, unreadable status, abort), if any.
     pub fn last_error(&self) -> Option<RosError> {
         self.shared.lock().last_error.clone()
@@ -402,6 +603,7 @@ impl RosBackend {
             goals_sent: self.goals_sent,
             statuses_received: g.statuses_received,
             statuses_ignored: g.statuses_ignored,
+            heartbeats_sent: self.shared.heartbeats_sent.load(Ordering::Relaxed),
         }
     }
 
@@ -465,15 +667,55 @@ impl RosBackend {
     }
 }
 
+/// Publishes the heartbeat every `period` until aborted (the backend's drop). A failed publish
+/// is kept in `last_error` once per run of failures, not ten times a second.
+async fn send_heartbeats(
+    link: Arc<Link>,
+    shared: Arc<Shared>,
+    topic: String,
+    period: Duration,
+    frame_id: String,
+) {
+    let mut ticks = tokio::time::interval(period);
+    // Late (a busy runtime): send at once and keep the period from then, no burst.
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut seq: u32 = 0;
+    let mut failing = false;
+    loop {
+        ticks.tick().await;
+        seq = seq.wrapping_add(1);
+        let msg = Header {
+            seq,
+            stamp: now_stamp(),
+            frame_id: frame_id.clone(),
+        };
+        match link.publish_heartbeat(&topic, &msg).await {
+            Ok(()) => {
+                failing = false;
+                shared.heartbeats_sent.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                if !failing {
+                    tracing::warn!(error = %e, "the heartbeat cannot be published");
+                    shared.record_error(e);
+                }
+                failing = true;
+            }
+        }
+    }
+}
+
 /// Sends each goal and re-sends it every `goal_resend_s` until the controller acknowledges it
 /// (any status with its goal id) or `wait_for_controller_s` passes. Why: ROS 1 drops a message
 /// published before a subscriber's connection is up (and roslibrust cannot tell whether one
-/// is), rosbridge cannot tell either; an unacknowledged goal is given up visibly instead.
+/// is), rosbridge cannot tell either; an unacknowledged goal is given up visibly instead, and
+/// a stop is sent for it (a controller may have it with only its acknowledgement lost).
 /// The controller ignores a goal id it already has, so the repeats are harmless.
 async fn send_goals(
     link: Arc<Link>,
     shared: Arc<Shared>,
     mut rx: mpsc::UnboundedReceiver<Outgoing>,
+    stops: mpsc::UnboundedSender<Option<String>>,
     topics: ResolvedTopics,
     config: RosConfig,
 ) {
@@ -488,6 +730,7 @@ async fn send_goals(
             }
             if let Err(e) = link.publish_command(&topics.command, &goal.json).await {
                 shared.fail(&goal.goal_id, e);
+                let _ = stops.send(Some(goal.goal_id.clone()));
                 break;
             }
             if let (Some(pose), Some(topic)) = (goal.pose, &topics.pose_goal) {
@@ -514,45 +757,70 @@ async fn send_goals(
                         waited_s: t0.elapsed().as_secs_f64(),
                     },
                 );
+                // The stop task ends with the backend, and so would the goal: nothing to
+                // tell if the send fails.
+                let _ = stops.send(Some(goal.goal_id.clone()));
                 break;
             }
         }
     }
 }
 
-/// Publishes a stop at once, and again every `goal_resend_s` until the controller reports the
-/// interrupted goal ended (or `wait_for_controller_s` passes), for the same reason goals are
-/// repeated. A stop with no goal running goes out once.
+/// Publishes each stop asked for, one after the other ([`repeat_stop`]).
 async fn send_stops(
     link: Arc<Link>,
     shared: Arc<Shared>,
     mut rx: mpsc::UnboundedReceiver<Option<String>>,
-    topic: String,
+    topics: ResolvedTopics,
     config: RosConfig,
 ) {
     let wait = Duration::from_secs_f64(config.wait_for_controller_s);
     let period = Duration::from_secs_f64(config.goal_resend_s);
     while let Some(goal_id) = rx.recv().await {
-        let t0 = Instant::now();
-        loop {
-            if let Err(e) = link.publish_stop(&topic).await {
-                shared.record_error(e);
-                break;
-            }
-            let Some(id) = goal_id.as_deref() else { break };
-            let ended = shared
-                .wait_until(period, |g| !Shared::is_goal(g, id) || g.ended_there)
-                .await;
-            if ended {
-                break;
-            }
-            if t0.elapsed() >= wait {
-                shared.record_error(RosError::NoController {
-                    topic: topic.clone(),
-                    waited_s: t0.elapsed().as_secs_f64(),
-                });
-                break;
-            }
+        let timing = (wait, period);
+        repeat_stop(
+            link.clone(),
+            shared.clone(),
+            goal_id,
+            topics.clone(),
+            timing,
+            false,
+        )
+        .await;
+    }
+}
+
+/// Publishes a stop at once (unless `already_sent`), and again every `period` until the
+/// controller reports the goal ended (or another goal started, or `wait` passes:
+/// [`Shared::stop_unanswered`]), for the same reason goals are repeated. A stop with no goal
+/// running goes out once.
+async fn repeat_stop(
+    link: Arc<Link>,
+    shared: Arc<Shared>,
+    goal_id: Option<String>,
+    topics: ResolvedTopics,
+    (wait, period): (Duration, Duration),
+    already_sent: bool,
+) {
+    let t0 = Instant::now();
+    let mut send = !already_sent;
+    loop {
+        if send && let Err(e) = link.publish_stop(&topics.stop).await {
+            tracing::warn!(error = %e, "the stop cannot be published");
+            shared.record_error(e);
+            return;
+        }
+        send = true;
+        let Some(id) = goal_id.as_deref() else { return };
+        let ended = shared
+            .wait_until(period, |g| !Shared::is_goal(g, id) || g.ended_there)
+            .await;
+        if ended {
+            return;
+        }
+        if t0.elapsed() >= wait {
+            shared.stop_unanswered(id, &topics, t0.elapsed().as_secs_f64());
+            return;
         }
     }
 }
@@ -581,6 +849,7 @@ impl RobotBackend for RosBackend {
             let mut g = self.shared.lock();
             g.goal = Some((goal_id.clone(), skill));
             g.interrupted_here = false;
+            g.stop_asked_at = None;
             g.acked = false;
             g.ended_there = false;
             g.status = SkillStatus::Running {
@@ -619,7 +888,11 @@ impl RobotBackend for RosBackend {
     }
 
     /// Blocks for up to `duration_s` of real time while the skill runs. Call it from a
-    /// blocking thread (`spawn_blocking`), not from an async task.
+    /// blocking thread (`spawn_blocking`), not from an async task. After [`interrupt`] it goes
+    /// on returning `Running` until the controller confirms the stop: a caller that bounds
+    /// its wait sees an unconfirmed stop as a skill still running.
+    ///
+    /// [`interrupt`]: RobotBackend::interrupt
     fn advance(&mut self, duration_s: f64) -> SkillStatus {
         let timeout = if duration_s.is_finite() && duration_s > 0.0 {
             Duration::from_secs_f64(duration_s.min(3600.0))
@@ -641,19 +914,23 @@ impl RobotBackend for RosBackend {
         g.status.clone()
     }
 
+    /// Asks the controller to stop: the stop goes out at once and is repeated until the
+    /// controller reports the goal ended, for up to `wait_for_controller_s`. The status does
+    /// not change here: it becomes `Interrupted` when the controller reports the goal
+    /// interrupted, done or aborted (the robot has stopped either way), and stays `Running`
+    /// while it has not ([`RosBackend::stop_confirmed`]), also after the repeats gave up
+    /// (`last_error` then names the stop topic). Calling it again sends the stop again.
     fn interrupt(&mut self) {
         let mut g = self.shared.lock();
-        let running = match g.status {
-            SkillStatus::Running {
-                skill, waypoint, ..
-            } => {
-                g.status = SkillStatus::Interrupted { skill, waypoint };
-                g.interrupted_here = true;
-                g.goal.as_ref().map(|(id, _)| id.clone())
+        let running = match (&g.status, g.goal.clone()) {
+            (SkillStatus::Running { .. }, Some((id, _))) => {
+                Shared::ask_stop(&mut g, &id);
+                Some(id)
             }
             _ => None,
         };
         drop(g);
+        // Wakes the goal sender, which then stops repeating the goal.
         self.shared.wake();
         // Always sent, running or not: a stop is harmless, a missed one is not.
         if self.stops.send(running).is_err() {

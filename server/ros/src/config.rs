@@ -34,6 +34,10 @@ pub struct Topics {
     pub pose_goal: String,
     /// Robot -> NOIR, `sensor_msgs/JointState`: the joints `state()` reports. Off when empty.
     pub joint_states: String,
+    /// NOIR -> controller, `std_msgs/Header`: the deadman heartbeat, every
+    /// `heartbeat_period_s` from connect until the backend is dropped (`seq` counts, `stamp`
+    /// is the send time, `frame_id` the backend run's `noir-<start time ms>`). Always on.
+    pub heartbeat: String,
 }
 
 impl Default for Topics {
@@ -44,6 +48,7 @@ impl Default for Topics {
             stop: "skill/stop".into(),
             pose_goal: String::new(),
             joint_states: "/joint_states".into(),
+            heartbeat: "heartbeat".into(),
         }
     }
 }
@@ -91,6 +96,13 @@ pub struct RosConfig {
     pub wait_for_controller_s: f64,
     /// How often an unacknowledged goal or stop is sent again, s.
     pub goal_resend_s: f64,
+    /// How often the heartbeat goes out, s (10 Hz by default). At most half of
+    /// `deadman_timeout_s`, so that one lost heartbeat does not halt the robot.
+    pub heartbeat_period_s: f64,
+    /// The controller's deadman: a running skill is halted when no heartbeat arrived for this
+    /// long, s. NOIR does not act on it itself; it is the contract's number, read by the
+    /// reference controller (`noir robot-sim`) and checked against `heartbeat_period_s`.
+    pub deadman_timeout_s: f64,
 }
 
 impl Default for RosConfig {
@@ -110,6 +122,8 @@ impl Default for RosConfig {
             connect_timeout_s: 5.0,
             wait_for_controller_s: 2.0,
             goal_resend_s: 0.1,
+            heartbeat_period_s: 0.1,
+            deadman_timeout_s: 0.3,
         }
     }
 }
@@ -127,6 +141,8 @@ pub struct ResolvedTopics {
     pub pose_goal: Option<String>,
     /// Joint states in, if configured.
     pub joint_states: Option<String>,
+    /// Heartbeat out.
+    pub heartbeat: String,
 }
 
 fn bad(field: &str, reason: impl Into<String>) -> RosError {
@@ -210,6 +226,7 @@ impl RosConfig {
         check_name("topics.command", &self.topics.command)?;
         check_name("topics.status", &self.topics.status)?;
         check_name("topics.stop", &self.topics.stop)?;
+        check_name("topics.heartbeat", &self.topics.heartbeat)?;
         if !self.topics.pose_goal.is_empty() {
             check_name("topics.pose_goal", &self.topics.pose_goal)?;
         }
@@ -220,6 +237,7 @@ impl RosConfig {
             command: resolve(&self.namespace, &self.topics.command),
             status: resolve(&self.namespace, &self.topics.status),
             stop: resolve(&self.namespace, &self.topics.stop),
+            heartbeat: resolve(&self.namespace, &self.topics.heartbeat),
             pose_goal: (!self.topics.pose_goal.is_empty())
                 .then(|| resolve(&self.namespace, &self.topics.pose_goal)),
             joint_states: (!self.topics.joint_states.is_empty())
@@ -229,6 +247,7 @@ impl RosConfig {
             ("topics.command", &t.command),
             ("topics.status", &t.status),
             ("topics.stop", &t.stop),
+            ("topics.heartbeat", &t.heartbeat),
         ];
         if let Some(p) = &t.pose_goal {
             names.push(("topics.pose_goal", p));
@@ -285,6 +304,28 @@ impl RosConfig {
                 format!("{} must be within [0.01, 10] s", self.goal_resend_s),
             ));
         }
+        if !(self.deadman_timeout_s.is_finite() && (0.05..=10.0).contains(&self.deadman_timeout_s))
+        {
+            return Err(bad(
+                "deadman_timeout_s",
+                format!("{} must be within [0.05, 10] s", self.deadman_timeout_s),
+            ));
+        }
+        // Two periods within the deadman: one heartbeat lost (or late behind a busy loop) is
+        // not a halt, two in a row are.
+        if !(self.heartbeat_period_s.is_finite()
+            && self.heartbeat_period_s >= 0.01
+            && self.heartbeat_period_s <= self.deadman_timeout_s / 2.0)
+        {
+            return Err(bad(
+                "heartbeat_period_s",
+                format!(
+                    "{} must be within [0.01 s, deadman_timeout_s / 2 = {} s]",
+                    self.heartbeat_period_s,
+                    self.deadman_timeout_s / 2.0
+                ),
+            ));
+        }
         Ok(t)
     }
 }
@@ -299,6 +340,7 @@ mod tests {
         assert_eq!(t.command, "/noir/skill/command");
         assert_eq!(t.status, "/noir/skill/status");
         assert_eq!(t.stop, "/noir/skill/stop");
+        assert_eq!(t.heartbeat, "/noir/heartbeat");
         assert_eq!(t.pose_goal, None);
         assert_eq!(t.joint_states.as_deref(), Some("/joint_states"));
     }
@@ -329,6 +371,37 @@ mod tests {
         c.transport = Transport::Rosbridge;
         c.rosbridge_url = "http://x".into();
         assert!(c.check().unwrap_err().to_string().contains("rosbridge_url"));
+    }
+
+    #[test]
+    fn the_heartbeat_must_fit_twice_into_the_deadman() {
+        let mut c = RosConfig {
+            heartbeat_period_s: 0.2,
+            ..RosConfig::default()
+        };
+        let e = c.check().unwrap_err().to_string();
+        assert!(
+            e.contains("heartbeat_period_s") && e.contains("0.15"),
+            "{e}"
+        );
+        c.deadman_timeout_s = 0.4;
+        assert!(c.check().is_ok());
+        c.deadman_timeout_s = f64::NAN;
+        assert!(
+            c.check()
+                .unwrap_err()
+                .to_string()
+                .contains("deadman_timeout_s")
+        );
+        let c = RosConfig {
+            topics: Topics {
+                heartbeat: "skill/stop".into(),
+                ..Topics::default()
+            },
+            ..RosConfig::default()
+        };
+        let e = c.check().unwrap_err().to_string();
+        assert!(e.contains("topics.heartbeat"), "{e}");
     }
 
     #[test]

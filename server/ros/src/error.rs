@@ -61,6 +61,15 @@ pub enum RosError {
         /// The controller's reason.
         reason: String,
     },
+    /// The controller stopped the goal on its own (its deadman, the lab's e-stop), not at
+    /// NOIR's request.
+    #[error("goal {goal_id}: the controller stopped it: {reason}")]
+    Stopped {
+        /// The goal.
+        goal_id: String,
+        /// The controller's reason.
+        reason: String,
+    },
     /// The link's background tasks have ended (connection closed).
     #[error("the link to {uri} is closed")]
     Closed {

@@ -6,11 +6,13 @@
 //! - `skill/command` (`std_msgs/String`, out): a [`wire::GoalMessage`] as JSON;
 //! - `skill/status` (`std_msgs/String`, in): a [`wire::StatusMessage`] as JSON;
 //! - `skill/stop` (`std_msgs/Empty`, out): stop now;
+//! - `heartbeat` (`std_msgs/Header`, out, 10 Hz from connect until drop): the controller's
+//!   deadman halts a running skill when it misses `deadman_timeout_s` (0.3 s) of it;
 //! - optionally a `geometry_msgs/PoseStamped` topic (out) with Reaching / Placing / Navigating
 //!   targets for a stock Cartesian or navigation controller.
 //!
 //! A goal is repeated until the controller acknowledges it and a stop until the controller
-//! confirms it, so neither is lost silently. docs/robot-bridge.md has the per-skill table, the
+//! confirms it, so neither is lost silently; a skill counts as stopped only once confirmed. docs/robot-bridge.md has the per-skill table, the
 //! controller's side of the contract and how a lab configures it.
 //!
 //! Use: `RosBackend::connect(config).await` inside a tokio runtime; then the synchronous

@@ -1,5 +1,6 @@
 //! The two wires: ROS 1 native through roslibrust, and rosbridge v2 JSON over a WebSocket.
-//! Both publish goals, stops and pose goals and feed every status message to [`Shared`].
+//! Both publish goals, stops, heartbeats and pose goals and feed every status message to
+//! [`Shared`].
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -15,7 +16,7 @@ use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 use crate::backend::Shared;
 use crate::config::{ResolvedTopics, RosConfig, Transport};
 use crate::error::RosError;
-use crate::msgs::{JointStateMsg, PoseStamped, StdEmpty, StdString};
+use crate::msgs::{Header, JointStateMsg, PoseStamped, StdEmpty, StdString};
 
 /// ROS 1 publishers queue this many messages per subscriber connection.
 const ROS1_QUEUE: usize = 8;
@@ -23,6 +24,7 @@ const ROS1_QUEUE: usize = 8;
 /// The ROS 2 type names rosbridge is told (rosbridge_server for ROS 2 resolves `pkg/msg/Type`).
 const ROS2_STRING: &str = "std_msgs/msg/String";
 const ROS2_EMPTY: &str = "std_msgs/msg/Empty";
+const ROS2_HEADER: &str = "std_msgs/msg/Header";
 const ROS2_POSE_STAMPED: &str = "geometry_msgs/msg/PoseStamped";
 const ROS2_JOINT_STATE: &str = "sensor_msgs/msg/JointState";
 
@@ -49,6 +51,7 @@ pub(crate) struct Ros1Link {
     _node: NodeHandle,
     command: Publisher<StdString>,
     stop: Publisher<StdEmpty>,
+    heartbeat: Publisher<Header>,
     pose: Option<Publisher<PoseStamped>>,
     reader: JoinHandle<()>,
     joint_reader: Option<JoinHandle<()>>,
@@ -120,6 +123,10 @@ impl Link {
             .advertise::<StdEmpty>(&topics.stop, ROS1_QUEUE, false)
             .await
             .map_err(|e| topic_err(&topics.stop, e))?;
+        let heartbeat = node
+            .advertise::<Header>(&topics.heartbeat, ROS1_QUEUE, false)
+            .await
+            .map_err(|e| topic_err(&topics.heartbeat, e))?;
         let pose = match &topics.pose_goal {
             Some(t) => Some(
                 node.advertise::<PoseStamped>(t, ROS1_QUEUE, false)
@@ -173,6 +180,7 @@ impl Link {
             _node: node,
             command,
             stop,
+            heartbeat,
             pose,
             reader,
             joint_reader,
@@ -198,6 +206,7 @@ impl Link {
         let mut ops = vec![
             serde_json::json!({"op": "advertise", "topic": topics.command, "type": ROS2_STRING}),
             serde_json::json!({"op": "advertise", "topic": topics.stop, "type": ROS2_EMPTY}),
+            serde_json::json!({"op": "advertise", "topic": topics.heartbeat, "type": ROS2_HEADER}),
             serde_json::json!({"op": "subscribe", "topic": topics.status, "type": ROS2_STRING}),
         ];
         if let Some(t) = &topics.pose_goal {
@@ -266,6 +275,8 @@ impl Link {
         }
     }
 
+    /// A stop. ROS 1: queued at once like the heartbeat (ready on the first poll); rosbridge:
+    /// may wait for the socket.
     pub(crate) async fn publish_stop(&self, topic: &str) -> Result<(), RosError> {
         match self {
             Link::Ros1(l) => l
@@ -274,6 +285,23 @@ impl Link {
                 .await
                 .map_err(|e| topic_err(topic, e)),
             Link::Bridge(l) => Self::bridge_publish(l, topic, serde_json::json!({})).await,
+        }
+    }
+
+    /// One heartbeat. ROS 1: queued for every subscriber connection without waiting (the
+    /// future is ready at once), which `RosBackend`'s drop relies on for its stop too.
+    pub(crate) async fn publish_heartbeat(
+        &self,
+        topic: &str,
+        msg: &Header,
+    ) -> Result<(), RosError> {
+        match self {
+            Link::Ros1(l) => l
+                .heartbeat
+                .publish(msg)
+                .await
+                .map_err(|e| topic_err(topic, e)),
+            Link::Bridge(l) => Self::bridge_publish(l, topic, msg.to_ros2_json()).await,
         }
     }
 

@@ -1,4 +1,4 @@
-//! The three standard ROS 1 message types the bridge speaks, written out by hand so the build
+//! The standard ROS 1 message types the bridge speaks, written out by hand so the build
 //! needs no ROS install (roslibrust's code generator would read `.msg` files at compile time).
 //! The MD5 sums and definitions are the ones Debian's `rosmsg md5` / genpy report; the roscore
 //! test checks the sums against `rosmsg` and that `rostopic echo` decodes what is sent.
@@ -46,15 +46,36 @@ pub struct RosTime {
     pub nsecs: u32,
 }
 
-/// `std_msgs/Header` (ROS 1: with `seq`).
+/// `std_msgs/Header` (ROS 1: with `seq`): inside the stamped messages, and on its own as the
+/// deadman heartbeat.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Header {
     /// Consecutive message number.
     pub seq: u32,
-    /// When the goal was sent.
+    /// When the message was sent.
     pub stamp: RosTime,
-    /// The frame the pose is expressed in.
+    /// The frame a pose is expressed in (the heartbeat: the sending backend's run id).
     pub frame_id: String,
+}
+
+impl RosMessageType for Header {
+    const DESCRIPTION: MessageDescriptor = MessageDescriptor::new::<Self>(
+        "std_msgs/Header",
+        "2176decaecbce78abc3b96ef049fabed",
+        "uint32 seq\ntime stamp\nstring frame_id\n",
+        "std_msgs/msg/Header",
+        &[0; 32],
+    );
+}
+
+impl Header {
+    /// The same header as rosbridge for ROS 2 writes it: `{sec, nanosec}`, no `seq`.
+    pub fn to_ros2_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "stamp": { "sec": self.stamp.secs, "nanosec": self.stamp.nsecs },
+            "frame_id": self.frame_id,
+        })
+    }
 }
 
 /// `geometry_msgs/Point`, m.
@@ -168,10 +189,7 @@ impl PoseStamped {
     pub fn to_ros2_json(&self) -> serde_json::Value {
         let p = &self.pose;
         serde_json::json!({
-            "header": {
-                "stamp": { "sec": self.header.stamp.secs, "nanosec": self.header.stamp.nsecs },
-                "frame_id": self.header.frame_id,
-            },
+            "header": self.header.to_ros2_json(),
             "pose": {
                 "position": { "x": p.position.x, "y": p.position.y, "z": p.position.z },
                 "orientation": {

@@ -38,11 +38,15 @@ pub enum ControllerState {
         #[serde(default)]
         held_object: Option<String>,
     },
-    /// Stopped (after a stop message, or by the lab's own e-stop).
+    /// Stopped (after a stop message, by the deadman, or by the lab's own e-stop).
     Interrupted {
         /// The waypoint it stopped on.
         #[serde(default)]
         waypoint: usize,
+        /// Why, when the controller says (`stop requested on ...`, `deadman: no heartbeat on
+        /// ... for 312 ms`); left out of the JSON when unknown.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reason: Option<String>,
     },
     /// Refused or failed on the robot's side.
     Aborted {
@@ -132,6 +136,30 @@ mod tests {
             s.state,
             ControllerState::Done {
                 held_object: Some("cup".into())
+            }
+        );
+        let s: StatusMessage =
+            serde_json::from_str(r#"{"goal_id":"g","state":"interrupted","waypoint":2}"#).unwrap();
+        assert_eq!(
+            s.state,
+            ControllerState::Interrupted {
+                waypoint: 2,
+                reason: None
+            }
+        );
+        assert_eq!(
+            serde_json::to_string(&s).unwrap(),
+            r#"{"goal_id":"g","state":"interrupted","waypoint":2}"#
+        );
+        let s: StatusMessage = serde_json::from_str(
+            r#"{"goal_id":"g","state":"interrupted","waypoint":1,"reason":"deadman"}"#,
+        )
+        .unwrap();
+        assert_eq!(
+            s.state,
+            ControllerState::Interrupted {
+                waypoint: 1,
+                reason: Some("deadman".into())
             }
         );
         let s: StatusMessage =

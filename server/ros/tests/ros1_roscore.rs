@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use noir_robot::SkillError;
 use noir_robot::backend::{RobotBackend, SkillStatus};
 use noir_robot::skills::{PickOrientation, SkillCommand, SkillName};
-use noir_ros::msgs::{JointStateMsg, PoseStamped, StdEmpty, StdString};
+use noir_ros::msgs::{Header, JointStateMsg, PoseStamped, StdEmpty, StdString};
 use noir_ros::wire::GoalMessage;
 use noir_ros::{RosBackend, RosConfig, Transport};
 use roslibrust::ros1::NodeHandle;
@@ -56,6 +56,7 @@ async fn run() {
             "geometry_msgs/PoseStamped",
             "d3812c3cbc69362b77dc0b19b345f8f5",
         ),
+        ("std_msgs/Header", "2176decaecbce78abc3b96ef049fabed"),
     ] {
         let out = Command::new("rosmsg").args(["md5", ty]).output().unwrap();
         assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), md5, "{ty}");
@@ -68,6 +69,10 @@ async fn run() {
     assert_eq!(
         PoseStamped::DESCRIPTION.md5sum,
         "d3812c3cbc69362b77dc0b19b345f8f5"
+    );
+    assert_eq!(
+        Header::DESCRIPTION.md5sum,
+        "2176decaecbce78abc3b96ef049fabed"
     );
 
     let config = RosConfig {
@@ -136,7 +141,13 @@ async fn run() {
         );
     }
 
-    // 2. Debian's rostopic reads the goal and the pose goal off the wire; rostopic pub answers.
+    // 2. Debian's rostopic reads the goal, the pose goal and the heartbeat off the wire;
+    // rostopic pub answers.
+    let echo_beat = rostopic(&core, &["echo", "-n", "2", &topics.heartbeat])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     let echo_cmd = rostopic(&core, &["echo", "-n", "1", &topics.command])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -185,6 +196,26 @@ async fn run() {
     );
     // Pointing down (roll = pi): the quaternion is (1, 0, 0, ~0).
     assert!(pose_text.contains("x: 1.0"), "{pose_text}");
+    let echo_beat = tokio::task::spawn_blocking(move || echo_beat.wait_with_output())
+        .await
+        .unwrap()
+        .unwrap();
+    let beat_text = String::from_utf8_lossy(&echo_beat.stdout).to_string();
+    assert!(echo_beat.status.success(), "{beat_text}");
+    // Two consecutive heartbeats: seq counts up by one, the frame names this backend's run.
+    let seqs: Vec<u64> = beat_text
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("seq: "))
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(seqs.len(), 2, "{beat_text}");
+    assert_eq!(seqs[1], seqs[0] + 1, "{beat_text}");
+    let run = goal_id.rsplit_once('-').unwrap().0;
+    assert!(
+        beat_text.contains(&format!("frame_id: \"{run}\"")),
+        "{beat_text}"
+    );
+    assert!(beat_text.contains("secs: 1"), "{beat_text}");
     assert!(backend.status().is_running(), "{:?}", backend.status());
     let done = format!(r#"data: '{{"goal_id":"{goal_id}","state":"done","held_object":null}}'"#);
     let t_pub = Instant::now();
@@ -206,7 +237,7 @@ async fn run() {
     );
     assert!(backend.goal_acknowledged());
     eprintln!(
-        "rostopic echo decoded the goal and the pose goal; rostopic pub's status arrived {:.0} ms after launching it",
+        "rostopic echo decoded the goal, the pose goal and two heartbeats; rostopic pub's status arrived {:.0} ms after launching it",
         ms(t_pub.elapsed())
     );
     let _ = tokio::task::spawn_blocking(move || pub_out.wait_with_output()).await;
@@ -391,29 +422,43 @@ async fn run() {
     );
     let t_stop = Instant::now();
     backend.interrupt();
+    // Not stopped until the controller says so: asked, not confirmed.
     assert_eq!(
         backend.status(),
-        SkillStatus::Interrupted {
+        SkillStatus::Running {
             skill: SkillName::Reaching,
-            waypoint: 2
+            waypoint: 2,
+            n_waypoints: 5
         }
     );
+    assert!(!backend.stop_confirmed());
     tokio::time::timeout(Duration::from_secs(5), stops.next())
         .await
         .expect("the stop arrives")
         .unwrap()
         .unwrap();
     let stop_lat = t_stop.elapsed();
-    // A late "running" from the controller does not resurrect the goal.
+    // The robot moves on until it stops: its progress is still reported, the stop still
+    // unconfirmed, and another goal is refused meanwhile.
     send(format!(
         r#"{{"goal_id":"{}","state":"running","waypoint":3,"n_waypoints":5}}"#,
         backend.goal_id().unwrap()
     ))
     .await;
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert!(
+        backend
+            .wait_for(Duration::from_secs(5), |s| matches!(
+                s,
+                SkillStatus::Running { waypoint: 3, .. }
+            ))
+            .await,
+        "{:?}",
+        backend.status()
+    );
+    assert!(!backend.stop_confirmed());
     assert!(matches!(
-        backend.status(),
-        SkillStatus::Interrupted { waypoint: 2, .. }
+        backend.start_skill(&pick),
+        Err(SkillError::Busy { .. })
     ));
     // The controller confirms where it stopped; the stop is then no longer repeated.
     send(format!(
@@ -429,6 +474,7 @@ async fn run() {
             ))
             .await
     );
+    assert!(backend.stop_confirmed());
     while tokio::time::timeout(Duration::from_millis(300), stops.next())
         .await
         .is_ok()

@@ -191,6 +191,25 @@ async fn run() {
         "{:?}",
         backend.last_error()
     );
+    // The stop took effect on the simulator (not left pending there): the next goal runs.
+    backend
+        .start_skill(&SkillCommand::Reaching {
+            position_m: [0.45, 0.0, 0.3],
+            rpy_rad: [std::f64::consts::PI, 0.0, 0.0],
+        })
+        .unwrap();
+    let s = backend.wait_settled(Duration::from_secs(60)).await;
+    assert!(
+        matches!(
+            s,
+            SkillStatus::Done {
+                skill: SkillName::Reaching,
+                ..
+            }
+        ),
+        "{s:?} {:?}",
+        backend.last_error()
+    );
     eprintln!(
         "simulator behind roscore: pick {:.1} s wall ({} statuses), stop confirmed by the robot side in {:.1} ms",
         pick_wall.as_secs_f64(),

@@ -186,7 +186,7 @@ async fn rosbridge_backend_with_roslibpy_as_the_controller() {
         object_ids: vec!["cup".into(), "trash_can".into()],
         ..Default::default()
     };
-    let mut backend = RosBackend::connect(config).await.unwrap();
+    let mut backend = RosBackend::connect(config.clone()).await.unwrap();
 
     // The ops on the wire: ROS 2 type names, the topics under the namespace.
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -223,7 +223,29 @@ async fn rosbridge_backend_with_roslibpy_as_the_controller() {
             has("subscribe", "/noir/skill/status", "std_msgs/msg/String"),
             "{ours:?}"
         );
+        assert!(
+            has("advertise", "/noir/heartbeat", "std_msgs/msg/Header"),
+            "{ours:?}"
+        );
     }
+
+    // The heartbeat: 10 Hz, a ROS 2 header (no seq) naming this backend's run.
+    let n0 = publishes_on(&relay, "/noir/heartbeat").len();
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let beats = publishes_on(&relay, "/noir/heartbeat");
+    let n_beats = beats.len() - n0;
+    assert!((8..=12).contains(&n_beats), "{n_beats} heartbeats in 1 s");
+    let beat = beats.last().unwrap();
+    assert!(
+        beat["stamp"]["sec"].as_u64().unwrap() > 1_600_000_000,
+        "{beat}"
+    );
+    assert!(beat["stamp"]["nanosec"].is_u64(), "{beat}");
+    assert!(beat.get("seq").is_none(), "{beat}");
+    assert!(
+        beat["frame_id"].as_str().unwrap().starts_with("noir-"),
+        "{beat}"
+    );
 
     // Invalid commands publish nothing.
     let e = backend
@@ -321,15 +343,29 @@ async fn rosbridge_backend_with_roslibpy_as_the_controller() {
     }
     let t_stop = Instant::now();
     backend.interrupt();
+    // Still running until roslibpy says it stopped.
     assert!(matches!(
         backend.status(),
-        SkillStatus::Interrupted {
+        SkillStatus::Running {
             skill: SkillName::Navigating,
             ..
         }
     ));
+    assert!(!backend.stop_confirmed());
     assert_eq!(next_line(&mut lines).await, "STOP");
     let stop_lat = t_stop.elapsed();
+    let s = backend.wait_settled(Duration::from_secs(5)).await;
+    assert!(
+        matches!(
+            s,
+            SkillStatus::Interrupted {
+                skill: SkillName::Navigating,
+                ..
+            }
+        ),
+        "{s:?}"
+    );
+    assert!(backend.stop_confirmed());
     // roslibpy confirms; from then on the stop is not repeated.
     let t = Instant::now();
     while !publishes_on(&relay, "/noir/skill/status").iter().any(|m| {
@@ -376,13 +412,53 @@ async fn rosbridge_backend_with_roslibpy_as_the_controller() {
     assert_eq!(st.joints[0].position, 0.2);
     assert!((st.gripper_opening_m - 0.07).abs() < 1e-12);
 
+    // A backend dropped mid-skill stops the robot: roslibpy gets the stop and confirms it.
+    let n_stops = publishes_on(&relay, "/noir/skill/stop").len();
+    let mut dropped = RosBackend::connect(config).await.unwrap();
+    dropped
+        .start_skill(&SkillCommand::Navigating {
+            pose_id: "far".into(),
+        })
+        .unwrap();
+    assert!(next_line(&mut lines).await.starts_with("GOAL "));
+    assert!(next_line(&mut lines).await.starts_with("POSE "));
+    let t = Instant::now();
+    while !dropped.goal_acknowledged() {
+        assert!(t.elapsed() < Duration::from_secs(5), "never acknowledged");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let dropped_id = dropped.goal_id().unwrap();
+    let t_drop = Instant::now();
+    drop(dropped);
+    let drop_took = t_drop.elapsed();
+    assert_eq!(next_line(&mut lines).await, "STOP");
+    let drop_stop_lat = t_drop.elapsed();
+    assert!(publishes_on(&relay, "/noir/skill/stop").len() > n_stops);
+    let t = Instant::now();
+    while !publishes_on(&relay, "/noir/skill/status").iter().any(|m| {
+        m["data"]
+            .as_str()
+            .is_some_and(|d| d.contains(&dropped_id) && d.contains("\"interrupted\""))
+    }) {
+        assert!(
+            t.elapsed() < Duration::from_secs(5),
+            "roslibpy never confirmed the stop on drop"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+
     // The server goes away mid-skill: the goal ends interrupted, and the error says why.
     backend
         .start_skill(&SkillCommand::Navigating {
             pose_id: "far".into(),
         })
         .unwrap();
-    assert!(next_line(&mut lines).await.starts_with("GOAL "));
+    // A repeat of the stop on drop may still come first (harmless: nothing runs).
+    let mut line = next_line(&mut lines).await;
+    while line == "STOP" {
+        line = next_line(&mut lines).await;
+    }
+    assert!(line.starts_with("GOAL "), "{line}");
     kick.send_replace(true);
     let s = backend.wait_settled(Duration::from_secs(5)).await;
     assert!(matches!(s, SkillStatus::Interrupted { .. }), "{s:?}");
@@ -390,9 +466,13 @@ async fn rosbridge_backend_with_roslibpy_as_the_controller() {
     assert!(e.contains("is closed"), "{e}");
 
     eprintln!(
-        "rosbridge via roslibpy: goal -> done round trip {:.1} ms, stop delivered {:.1} ms",
+        "rosbridge via roslibpy: goal -> done round trip {:.1} ms, stop delivered {:.1} ms; \
+         {n_beats} heartbeats in 1 s; dropped mid-skill: the drop took {:.1} ms, its stop \
+         reached roslibpy {:.1} ms after it",
         ms(round_trip),
-        ms(stop_lat)
+        ms(stop_lat),
+        ms(drop_took),
+        ms(drop_stop_lat)
     );
     drop(backend);
     child.kill().await.unwrap();
