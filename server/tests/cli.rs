@@ -180,7 +180,7 @@ fn exits_cleanly(child: &mut std::process::Child, timeout: Duration, signal: &st
 }
 
 /// `noir robot-sim --roscore`: a roscore of its own, the controller node registered on it with
-/// NOIR's topics, and both gone after SIGINT.
+/// NOIR's topics (the heartbeat's too), and both gone after SIGINT.
 #[test]
 fn robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint() {
     if noir_ros::roscore::on_path("rostopic").is_none() {
@@ -225,6 +225,8 @@ fn robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint() {
         "/noir/skill/command",
         "/noir/skill/status",
         "/noir/skill/stop",
+        // The deadman's: the node subscribes to NOIR's heartbeat.
+        "/noir/heartbeat",
     ] {
         assert!(topics.lines().any(|l| l == t), "{t} not in {topics}");
     }

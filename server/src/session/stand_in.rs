@@ -2,7 +2,9 @@
 //! (`noir_ros::controller`) with the task's simulator behind it, paced to real time, on the
 //! master of `[robot.ros]` or on a roscore of its own. `noir robot-sim` runs it, so that the
 //! ROS path of a session (`[robot] backend = "ros"`) can be tried, and is tested, without a
-//! robot.
+//! robot. It keeps the deadman of the contract (`[robot.ros] deadman_timeout_s`, 0.3 s): a
+//! skill halts when the server's heartbeat stops (a `kill -9` of the server mid-skill), and a
+//! goal is refused while none arrives.
 
 use std::time::{Duration, Instant};
 
