@@ -28,6 +28,9 @@ const DASHBOARD_MIN_INTERVAL: Duration = Duration::from_millis(100);
 const DASHBOARD_MAX_INTERVAL: Duration = Duration::from_secs(1);
 /// How long to wait for the peer's close reply after sending ours.
 const CLOSE_DRAIN: Duration = Duration::from_secs(2);
+/// Longest text a client may put in a name, a renderer string, a key, a reason or an error,
+/// bytes: longer text is cut before anything logs, shows or records it.
+pub const MAX_CLIENT_TEXT_BYTES: usize = 256;
 /// Close codes (RFC 6455 7.4).
 const CLOSE_GOING_AWAY: u16 = 1001;
 const CLOSE_POLICY: u16 = 1008;
@@ -124,6 +127,66 @@ enum Flow {
     Stop,
 }
 
+/// `text` as the server keeps a client's text: at most [`MAX_CLIENT_TEXT_BYTES`], cut at a
+/// character boundary (marked `…`), control characters (newlines among them) escaped, so a
+/// client's text can neither flood the log, the dashboard or the recording nor forge a line.
+pub fn clip_client_text(text: &str) -> String {
+    const CUT: &str = "…";
+    let mut out = String::with_capacity(text.len().min(MAX_CLIENT_TEXT_BYTES));
+    for c in text.chars() {
+        let escaped: String = if c.is_control() {
+            c.escape_default().collect()
+        } else {
+            c.to_string()
+        };
+        if out.len() + escaped.len() > MAX_CLIENT_TEXT_BYTES - CUT.len() {
+            out.push_str(CUT);
+            break;
+        }
+        out.push_str(&escaped);
+    }
+    out
+}
+
+/// `msg` with every free text a client chose clipped ([`clip_client_text`]); the token is
+/// only compared, never shown, and stays as sent.
+fn bounded(msg: ClientMessage) -> ClientMessage {
+    match msg {
+        ClientMessage::Hello {
+            role,
+            token,
+            client_name,
+        } => ClientMessage::Hello {
+            role,
+            token,
+            client_name: clip_client_text(&client_name),
+        },
+        ClientMessage::RendererInfo { mut info } => {
+            info.backend = clip_client_text(&info.backend);
+            info.adapter = clip_client_text(&info.adapter);
+            ClientMessage::RendererInfo { info }
+        }
+        ClientMessage::KeyPressed { key, t_server_us } => ClientMessage::KeyPressed {
+            key: clip_client_text(&key),
+            t_server_us,
+        },
+        ClientMessage::SceneLoaded { scene_id, error } => ClientMessage::SceneLoaded {
+            scene_id,
+            error: error.as_deref().map(clip_client_text),
+        },
+        ClientMessage::TrialInvalidated {
+            screen_seq,
+            reason,
+            t_server_us,
+        } => ClientMessage::TrialInvalidated {
+            screen_seq,
+            reason: clip_client_text(&reason),
+            t_server_us,
+        },
+        other => other,
+    }
+}
+
 struct Conn {
     hub: Arc<Hub>,
     stimulus: Arc<Stimulus>,
@@ -169,7 +232,7 @@ impl Conn {
             self.hub.seen(client_id);
         }
         let msg = match decode_client(text) {
-            Ok(msg) => msg,
+            Ok(msg) => bounded(msg),
             Err(e) => {
                 self.refuse(e.code(), e.to_string()).await;
                 return Flow::Continue;
@@ -573,7 +636,7 @@ mod tests {
     use std::convert::Infallible;
 
     use futures_util::{sink, stream};
-    use noir_protocol::{ClientEnvelope, decode_server};
+    use noir_protocol::{ClientEnvelope, ControlCommand, decode_server};
 
     use super::*;
 
@@ -679,5 +742,226 @@ mod tests {
             noir_protocol::ConnectionState::Disconnected
         );
         assert_eq!(hub.active_connections(), 0);
+    }
+
+    /// Frames a hostile (or broken) client may send: every number at its extremes, strings far
+    /// longer than any page sends, for the seqs of screens the server really showed.
+    fn hostile_frames(seqs: &[u32]) -> Vec<ClientMessage> {
+        use noir_protocol::clock::ClockEstimate;
+        use noir_protocol::stimulus::{FrameRecord, RefreshReport};
+        use noir_protocol::{FrameStats, RendererInfo};
+        let huge = "x\n".repeat(100_000);
+        let mut frames = Vec::new();
+        for &t in &[i64::MIN, i64::MIN + 1, -1, 0, i64::MAX - 1, i64::MAX] {
+            frames.push(ClientMessage::ClockPing {
+                seq: u32::MAX,
+                t_client_tx_us: t,
+            });
+            frames.push(ClientMessage::ClockReport {
+                estimate: ClockEstimate {
+                    offset_us: t,
+                    rtt_us: t,
+                    uncertainty_us: t,
+                    n_samples: u32::MAX,
+                },
+            });
+            frames.push(ClientMessage::FrameReport {
+                stats: FrameStats {
+                    first_frame: u64::MAX,
+                    n_frames: u32::MAX,
+                    n_late: u32::MAX,
+                    t_first_server_us: t,
+                    t_last_server_us: t.wrapping_neg(),
+                    median_interval_us: t,
+                    max_interval_us: t,
+                },
+            });
+            frames.push(ClientMessage::Ack {
+                seq: u32::MAX,
+                t_shown_server_us: t,
+            });
+            frames.push(ClientMessage::KeyPressed {
+                key: huge.clone(),
+                t_server_us: t,
+            });
+            frames.push(ClientMessage::VisibilityChanged {
+                hidden: t < 0,
+                t_server_us: t,
+            });
+            for &seq in seqs.iter().chain(&[0, u32::MAX]) {
+                for frame_index in [0, 1, u64::MAX - 1, u64::MAX] {
+                    frames.push(ClientMessage::ScreenShown {
+                        seq,
+                        frame_index,
+                        t_shown_server_us: t,
+                    });
+                    frames.push(ClientMessage::FrameLog {
+                        screen_seq: seq,
+                        frames: vec![
+                            FrameRecord {
+                                index: frame_index,
+                                t_present_server_us: t,
+                                n_missed_before: u32::MAX,
+                                intensities: vec![f32::MAX; 64],
+                            },
+                            FrameRecord {
+                                index: frame_index.wrapping_add(1),
+                                t_present_server_us: t.wrapping_neg(),
+                                n_missed_before: 0,
+                                intensities: Vec::new(),
+                            },
+                        ],
+                    });
+                }
+                frames.push(ClientMessage::TrialInvalidated {
+                    screen_seq: seq,
+                    reason: huge.clone(),
+                    t_server_us: t,
+                });
+            }
+        }
+        for refresh_hz in [0.0, -60.0, 1e-300, 1e300, f64::MAX, f64::MIN_POSITIVE] {
+            frames.push(ClientMessage::RefreshMeasured {
+                seq: Some(u32::MAX),
+                report: RefreshReport {
+                    refresh_hz,
+                    period_us: 1.0 / refresh_hz,
+                    n_intervals: u32::MAX,
+                    n_dropped: u32::MAX,
+                    jitter_us: refresh_hz,
+                },
+            });
+            frames.push(ClientMessage::RendererInfo {
+                info: RendererInfo {
+                    backend: huge.clone(),
+                    adapter: huge.clone(),
+                    width_px: u32::MAX,
+                    height_px: 0,
+                    device_pixel_ratio: refresh_hz,
+                },
+            });
+        }
+        frames.push(ClientMessage::SceneLoaded {
+            scene_id: u64::MAX,
+            error: Some(huge),
+        });
+        frames
+    }
+
+    #[tokio::test]
+    async fn a_hostile_participant_cannot_panic_its_connection_or_leave_a_zombie_row() {
+        let hub = Arc::new(Hub::new("0123456789abcdef".into(), 1000, "run".into()));
+        let config = crate::Config::embedded().unwrap();
+        let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
+        let (to_server, from_client) = mpsc::channel::<Message>(16);
+        let (to_client, mut from_server) = mpsc::channel::<Message>(16);
+        let sink = Box::pin(sink::unfold(to_client, |tx, msg: Message| async move {
+            tx.send(msg).await.map(|()| tx).map_err(|_| "client gone")
+        }));
+        let stream = Box::pin(stream::unfold(from_client, |mut rx| async move {
+            rx.recv().await.map(|m| (Ok::<_, Infallible>(m), rx))
+        }));
+        let task = tokio::spawn(run_connection(
+            Arc::clone(&stimulus),
+            sink,
+            stream,
+            "hostile".into(),
+        ));
+        // Everything the server sends, read as it comes (a full outbox would stall it).
+        let (seen_tx, mut seen) = mpsc::unbounded_channel::<ServerMessage>();
+        let reader = tokio::spawn(async move {
+            while let Some(m) = from_server.recv().await {
+                if let Message::Text(t) = m {
+                    if let Ok(e) = decode_server(t.as_str()) {
+                        let _ = seen_tx.send(e.msg);
+                    }
+                }
+            }
+        });
+        to_server
+            .send(text(ClientMessage::Hello {
+                role: Role::Participant,
+                token: None,
+                client_name: "y".repeat(100_000),
+            }))
+            .await
+            .unwrap();
+        loop {
+            match tokio::time::timeout(Duration::from_secs(10), seen.recv()).await {
+                Ok(Some(ServerMessage::Welcome { .. })) => break,
+                Ok(Some(_)) => {}
+                other => panic!("no welcome: {other:?}"),
+            }
+        }
+        stimulus.control("test", ControlCommand::AcknowledgePhotosensitivity);
+        let run_id = stimulus
+            .start_sequence(
+                "test",
+                crate::stimulus::RunKind::Session {
+                    what: "confirm".into(),
+                },
+                &noir_stimulus::schedule::confirm_prompt(1),
+            )
+            .unwrap();
+        // The seqs of the screens really shown (the sequence's timed steps among them), to aim
+        // the frames at.
+        let mut seqs = Vec::new();
+        let until = tokio::time::Instant::now() + Duration::from_secs(3);
+        while let Ok(Some(m)) = tokio::time::timeout_at(until, seen.recv()).await {
+            if let ServerMessage::ShowScreen {
+                seq,
+                at_server_us: Some(_),
+                ..
+            } = m
+            {
+                seqs.push(seq);
+            }
+        }
+        assert!(!seqs.is_empty(), "no timed screen shown");
+        for frame in hostile_frames(&seqs) {
+            to_server.send(text(frame)).await.unwrap();
+        }
+        // Still answering.
+        to_server
+            .send(text(ClientMessage::ClockPing {
+                seq: 7,
+                t_client_tx_us: 1,
+            }))
+            .await
+            .unwrap();
+        loop {
+            match tokio::time::timeout(Duration::from_secs(30), seen.recv()).await {
+                Ok(Some(ServerMessage::ClockPong { seq: 7, .. })) => break,
+                Ok(Some(_)) => {}
+                other => panic!("the connection stopped answering: {other:?}"),
+            }
+        }
+        let _ = stimulus.end_sequence(run_id, "test over");
+        drop(to_server);
+        task.await.expect("the connection task panicked");
+        reader.abort();
+        // Its row is gone from the live set: nothing waits on it.
+        assert!(hub.participant_ids().is_empty());
+        assert_eq!(hub.active_connections(), 0);
+        // Dashboard rows and log lines stay small whatever the client sent.
+        for c in hub.snapshot() {
+            assert!(c.client_name.len() <= 256, "{} bytes", c.client_name.len());
+            if let Some(r) = &c.renderer {
+                assert!(r.backend.len() <= 256 && r.adapter.len() <= 256);
+            }
+        }
+    }
+
+    #[test]
+    fn client_text_is_clipped_on_one_line() {
+        assert_eq!(clip_client_text("page"), "page");
+        assert_eq!(clip_client_text("a\nb"), "a\\nb");
+        let long = clip_client_text(&"é".repeat(1000));
+        assert!(
+            long.len() <= MAX_CLIENT_TEXT_BYTES && long.ends_with('…'),
+            "{long}"
+        );
+        let forged = clip_client_text(&"x\n".repeat(1000));
+        assert!(!forged.contains('\n') && forged.len() <= MAX_CLIENT_TEXT_BYTES);
     }
 }

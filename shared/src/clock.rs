@@ -25,16 +25,24 @@ pub struct ClockSample {
 impl ClockSample {
     /// Server minus client, µs (rounded toward negative infinity on odd sums).
     pub fn offset_us(&self) -> i64 {
-        ((self.t1_server_rx_us - self.t0_client_tx_us)
-            + (self.t2_server_tx_us - self.t3_client_rx_us))
-            .div_euclid(2)
+        // In i128: stamps from a broken or hostile peer must not overflow.
+        let sum = (i128::from(self.t1_server_rx_us) - i128::from(self.t0_client_tx_us))
+            + (i128::from(self.t2_server_tx_us) - i128::from(self.t3_client_rx_us));
+        saturate(sum.div_euclid(2))
     }
 
     /// Network round trip, µs, excluding the server's own processing time.
     pub fn rtt_us(&self) -> i64 {
-        (self.t3_client_rx_us - self.t0_client_tx_us)
-            - (self.t2_server_tx_us - self.t1_server_rx_us)
+        saturate(
+            (i128::from(self.t3_client_rx_us) - i128::from(self.t0_client_tx_us))
+                - (i128::from(self.t2_server_tx_us) - i128::from(self.t1_server_rx_us)),
+        )
     }
+}
+
+/// `x` clamped into `i64`.
+fn saturate(x: i128) -> i64 {
+    i64::try_from(x).unwrap_or(if x < 0 { i64::MIN } else { i64::MAX })
 }
 
 /// What a client knows about its clock relative to the server's; sent in `clock_report`.
@@ -52,8 +60,9 @@ pub struct ClockEstimate {
 
 impl ClockEstimate {
     /// Map a time on the client's clock onto the server clock.
+    /// Saturating: a client's report may hold any number.
     pub fn server_from_client_us(&self, t_client_us: i64) -> i64 {
-        t_client_us + self.offset_us
+        t_client_us.saturating_add(self.offset_us)
     }
 }
 
@@ -143,12 +152,12 @@ impl ClockEstimator {
 
     /// Bound on the offset error of `sample` if used at client time `now_client_us`.
     fn bound_us(&self, sample: &ClockSample, now_client_us: i64) -> i64 {
-        let age_us = (now_client_us - sample.t3_client_rx_us).max(0);
+        let age_us = now_client_us.saturating_sub(sample.t3_client_rx_us).max(0);
         // Half the round trip, rounded up; each clock read may be off by its resolution.
-        (sample.rtt_us() + 1) / 2
-            + self.config.client_resolution_us
-            + self.config.server_resolution_us
-            + age_us.saturating_mul(self.config.max_drift_ppm) / 1_000_000
+        (sample.rtt_us().saturating_add(1) / 2)
+            .saturating_add(self.config.client_resolution_us)
+            .saturating_add(self.config.server_resolution_us)
+            .saturating_add(age_us.saturating_mul(self.config.max_drift_ppm) / 1_000_000)
     }
 
     /// The best estimate at client time `now_client_us`, or `None` before the first sample.

@@ -1308,7 +1308,7 @@ impl Stimulus {
         let planned = inner.planned.get(&seq).copied();
         let lateness_us = planned
             .and_then(|p| p.at_server_us)
-            .map(|at| t_shown_server_us - at);
+            .map(|at| t_shown_server_us.saturating_sub(at));
         inner.log.shown.push(ScreenShownRecord {
             client_id,
             seq,
