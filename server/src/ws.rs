@@ -906,7 +906,7 @@ mod tests {
         // The seqs of the screens really shown (the sequence's timed steps among them), to aim
         // the frames at.
         let mut seqs = Vec::new();
-        let until = tokio::time::Instant::now() + Duration::from_secs(3);
+        let until = Instant::now() + Duration::from_secs(3);
         while let Ok(Some(m)) = tokio::time::timeout_at(until, seen.recv()).await {
             if let ServerMessage::ShowScreen {
                 seq,
