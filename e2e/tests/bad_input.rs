@@ -290,3 +290,40 @@ async fn status_endpoint_and_pages_are_served_with_isolation_headers() {
     assert!(get("/nonexistent").await.starts_with("HTTP/1.1 404"));
     server.shutdown().await.unwrap();
 }
+
+#[tokio::test]
+async fn connections_beyond_the_cap_are_refused_and_a_freed_slot_is_taken_again() {
+    let server = TestServer::start().await.unwrap();
+    let url = server.ws_url();
+    let mut open = Vec::new();
+    for _ in 0..noir_server::ws::MAX_CONNECTIONS {
+        open.push(WsClient::connect(&url).await.unwrap());
+    }
+    let refused = tokio_tungstenite::connect_async(url.as_str()).await;
+    match refused {
+        Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
+            assert_eq!(response.status(), 503);
+        }
+        other => panic!(
+            "the connection over the cap was not refused: {:?}",
+            other.map(|_| ())
+        ),
+    }
+    // One closes: its slot is free once its task has ended.
+    drop(open.pop());
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        match WsClient::connect(&url).await {
+            Ok(c) => {
+                open.push(c);
+                break;
+            }
+            Err(e) => {
+                assert!(std::time::Instant::now() < deadline, "no slot freed: {e:#}");
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+        }
+    }
+    drop(open);
+    server.shutdown().await.unwrap();
+}

@@ -168,6 +168,16 @@ async fn ws_handler(
             return (StatusCode::FORBIDDEN, body).into_response();
         }
     }
+    // A flood of connections must not starve the participant's and the experimenter's.
+    let open = state.hub.active_connections();
+    if open >= ws::MAX_CONNECTIONS {
+        tracing::warn!(%peer, open, "refused a websocket: at the connection cap");
+        let body = format!(
+            "the server already holds {open} websockets (at most {}); close one first\n",
+            ws::MAX_CONNECTIONS
+        );
+        return (StatusCode::SERVICE_UNAVAILABLE, body).into_response();
+    }
     let stimulus = Arc::clone(&state.stimulus);
     ws.max_message_size(TRANSPORT_MAX_BYTES)
         .max_frame_size(TRANSPORT_MAX_BYTES)

@@ -31,6 +31,17 @@ const CLOSE_DRAIN: Duration = Duration::from_secs(2);
 /// Longest text a client may put in a name, a renderer string, a key, a reason or an error,
 /// bytes: longer text is cut before anything logs, shows or records it.
 pub const MAX_CLIENT_TEXT_BYTES: usize = 256;
+/// Most websockets the server holds at once; more are refused before the upgrade (HTTP 503).
+pub const MAX_CONNECTIONS: usize = 64;
+/// Frames a connection may send per second, sustained; a page sends tens (clock pings, frame
+/// logs, screen acknowledgements). Frames beyond are dropped with a `rate_limited` error.
+pub const MAX_FRAMES_PER_S: f64 = 200.0;
+/// Frames a connection may send in a burst above the sustained rate.
+const FRAME_BURST: f64 = 400.0;
+/// Refusals one connection may log per [`REFUSAL_LOG_WINDOW`]; the rest are counted and said
+/// in one line, so no client can push the experimenter's log backlog out.
+const REFUSALS_LOGGED: u32 = 10;
+const REFUSAL_LOG_WINDOW: Duration = Duration::from_secs(10);
 /// Close codes (RFC 6455 7.4).
 const CLOSE_GOING_AWAY: u16 = 1001;
 const CLOSE_POLICY: u16 = 1008;
@@ -58,6 +69,8 @@ where
         tx,
         joined: None,
         peer,
+        bucket: FrameBucket::new(Instant::now()),
+        refusals: RefusalLog::new(Instant::now()),
     };
     let mut shutdown = hub.subscribe_shutdown();
     let hello_deadline = Instant::now() + HELLO_TIMEOUT;
@@ -93,6 +106,13 @@ where
             Some(Ok(_)) if closing.is_some() => continue,
             Some(Ok(frame)) => frame,
         };
+        if !conn.bucket.take(Instant::now()) {
+            let message = format!(
+                "more than {MAX_FRAMES_PER_S} frames a second (burst {FRAME_BURST}): frame dropped"
+            );
+            conn.refuse(ErrorCode::RateLimited, message).await;
+            continue;
+        }
         let flow = match frame {
             Message::Text(text) => conn.on_text(text.as_str(), t_rx_us).await,
             Message::Binary(bytes) => {
@@ -193,6 +213,71 @@ struct Conn {
     tx: mpsc::Sender<Outgoing>,
     joined: Option<(ClientId, Role)>,
     peer: String,
+    bucket: FrameBucket,
+    refusals: RefusalLog,
+}
+
+/// A token bucket over a connection's frames.
+#[derive(Debug)]
+struct FrameBucket {
+    tokens: f64,
+    at: Instant,
+}
+
+impl FrameBucket {
+    fn new(now: Instant) -> Self {
+        Self {
+            tokens: FRAME_BURST,
+            at: now,
+        }
+    }
+
+    /// Whether a frame arriving `now` may be read.
+    fn take(&mut self, now: Instant) -> bool {
+        let dt_s = now.saturating_duration_since(self.at).as_secs_f64();
+        self.at = now;
+        self.tokens = (self.tokens + dt_s * MAX_FRAMES_PER_S).min(FRAME_BURST);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// How many of a connection's refusals went into the log in the current window.
+#[derive(Debug)]
+struct RefusalLog {
+    window_start: Instant,
+    logged: u32,
+    suppressed: u32,
+}
+
+impl RefusalLog {
+    fn new(now: Instant) -> Self {
+        Self {
+            window_start: now,
+            logged: 0,
+            suppressed: 0,
+        }
+    }
+
+    /// Whether a refusal at `now` is logged, and how many were not since the last one that
+    /// was (said with it).
+    fn admit(&mut self, now: Instant) -> Option<u32> {
+        if now.saturating_duration_since(self.window_start) >= REFUSAL_LOG_WINDOW {
+            self.window_start = now;
+            self.logged = 0;
+        }
+        if self.logged < REFUSALS_LOGGED {
+            self.logged += 1;
+            Some(std::mem::take(&mut self.suppressed))
+        } else {
+            self.suppressed = self.suppressed.saturating_add(1);
+            None
+        }
+    }
 }
 
 impl Conn {
@@ -218,12 +303,20 @@ impl Conn {
             .await;
     }
 
-    /// Answer a bad frame: an error on this socket and a warning on the dashboard.
-    async fn refuse(&self, code: ErrorCode, message: String) {
-        self.hub.log(
-            LogLevel::Warn,
-            format!("{}: refused a frame: {message}", self.who()),
-        );
+    /// Answer a bad frame: an error on this socket and (a few per window) a warning on the
+    /// dashboard.
+    async fn refuse(&mut self, code: ErrorCode, message: String) {
+        if let Some(suppressed) = self.refusals.admit(Instant::now()) {
+            let also = if suppressed > 0 {
+                format!(" ({suppressed} more refused since the last line, not logged)")
+            } else {
+                String::new()
+            };
+            self.hub.log(
+                LogLevel::Warn,
+                format!("{}: refused a frame: {message}{also}", self.who()),
+            );
+        }
         self.send(ServerMessage::Error { code, message }).await;
     }
 
@@ -311,7 +404,13 @@ impl Conn {
         Flow::Continue
     }
 
-    async fn on_joined(&self, client_id: ClientId, role: Role, msg: ClientMessage, t_rx_us: i64) {
+    async fn on_joined(
+        &mut self,
+        client_id: ClientId,
+        role: Role,
+        msg: ClientMessage,
+        t_rx_us: i64,
+    ) {
         let hub = &self.hub;
         match msg {
             ClientMessage::ClockPing {
@@ -963,5 +1062,89 @@ mod tests {
         );
         let forged = clip_client_text(&"x\n".repeat(1000));
         assert!(!forged.contains('\n') && forged.len() <= MAX_CLIENT_TEXT_BYTES);
+    }
+
+    #[tokio::test]
+    async fn a_flood_of_bad_frames_is_rate_limited_and_cannot_push_the_log_out() {
+        let hub = Arc::new(Hub::new("0123456789abcdef".into(), 1000, "run".into()));
+        let (tx, mut rx, task) = in_memory(Arc::clone(&hub));
+        tx.send(text(ClientMessage::Hello {
+            role: Role::Participant,
+            token: None,
+            client_name: "flood".into(),
+        }))
+        .await
+        .unwrap();
+        hub.log(
+            LogLevel::Error,
+            "the robot halted: a line that must stay".into(),
+        );
+        // Read everything the server answers while the flood goes in.
+        let reader = tokio::spawn(async move {
+            let mut n_rate_limited = 0;
+            while let Some(m) = rx.recv().await {
+                if let Message::Text(t) = m {
+                    match decode_server(t.as_str()).map(|e| e.msg) {
+                        Ok(ServerMessage::Error {
+                            code: ErrorCode::RateLimited,
+                            ..
+                        }) => n_rate_limited += 1,
+                        Ok(ServerMessage::ClockPong { seq: 7, .. }) => return n_rate_limited,
+                        _ => {}
+                    }
+                }
+            }
+            n_rate_limited
+        });
+        let n_frames = 3000;
+        for _ in 0..n_frames {
+            tx.send(Message::Text("not json".into())).await.unwrap();
+        }
+        // After the flood (the bucket refills at its rate), a good frame is answered.
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        tx.send(text(ClientMessage::ClockPing {
+            seq: 7,
+            t_client_tx_us: 1,
+        }))
+        .await
+        .unwrap();
+        let n_rate_limited = tokio::time::timeout(Duration::from_secs(30), reader)
+            .await
+            .unwrap()
+            .unwrap();
+        // Sent far faster than MAX_FRAMES_PER_S: all beyond the burst (and what refilled
+        // meanwhile) are dropped.
+        assert!(
+            n_rate_limited >= n_frames - 2 * FRAME_BURST as usize,
+            "{n_rate_limited} of {n_frames} rate limited"
+        );
+        let (backlog, _) = hub.subscribe_log();
+        let refusals = backlog
+            .iter()
+            .filter(|l| l.text.contains("refused a frame"))
+            .count();
+        assert!(
+            refusals <= REFUSALS_LOGGED as usize,
+            "{refusals} refusals logged"
+        );
+        assert!(
+            backlog
+                .iter()
+                .any(|l| l.text.contains("a line that must stay"))
+        );
+        drop(tx);
+        task.await.unwrap();
+    }
+
+    #[test]
+    fn the_frame_bucket_refills_at_its_rate() {
+        let t0 = Instant::now();
+        let mut b = FrameBucket::new(t0);
+        let n_burst = (0..1000).filter(|_| b.take(t0)).count();
+        assert_eq!(n_burst, FRAME_BURST as usize);
+        // A second later: one second's worth more.
+        let t1 = t0 + Duration::from_secs(1);
+        let n_next = (0..1000).filter(|_| b.take(t1)).count();
+        assert_eq!(n_next, MAX_FRAMES_PER_S as usize);
     }
 }

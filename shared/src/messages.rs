@@ -364,6 +364,8 @@ pub enum ErrorCode {
     Unauthorized,
     /// A participant sent a control message.
     PermissionDenied,
+    /// More frames than a connection may send (`ws::MAX_FRAMES_PER_S`); the frame was dropped.
+    RateLimited,
 }
 
 /// Severity of a dashboard log line.
