@@ -24,13 +24,16 @@
 //! lives.
 //!
 //! Records reach the thread through a bounded queue of [`QUEUE_DEPTH`]; when it is full a record
-//! is dropped (never waited for), counted, and the thread warns on the dashboard. The XDF writer
+//! is dropped (never waited for), counted, and the thread warns on the dashboard. The EEG has
+//! its own share of that queue ([`Admission`]): markers, events and frames (what clients can
+//! cause) may hold at most [`OTHER_DEPTH`] places, so they can never push EEG out, and the
+//! EEG is bounded in bytes ([`MAX_EEG_QUEUE_BYTES`]); lost EEG is an error on the dashboard. The XDF writer
 //! writes a chunk per stream every second in one `write`, so a killed server leaves a file
 //! readable up to its last second (see `recording::xdf`).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Mutex, Weak};
 use std::time::{Duration, Instant};
@@ -93,6 +96,75 @@ enum Record {
     Finish,
 }
 
+/// Places of the queue that markers, events and frames may hold (the rest is the EEG's).
+pub const OTHER_DEPTH: usize = QUEUE_DEPTH / 2;
+/// Most EEG bytes queued for the writer (about 15 minutes of 64 channels at 500 Hz in f32).
+pub const MAX_EEG_QUEUE_BYTES: usize = 64 << 20;
+
+/// What is queued for the writer, by kind: the admission rule of [`Recorder`].
+#[derive(Debug, Default)]
+pub struct Admission {
+    other: AtomicUsize,
+    eeg_records: AtomicUsize,
+    eeg_bytes: AtomicUsize,
+}
+
+impl Admission {
+    /// Whether `record` may be queued now; if so it is counted until [`Admission::done`].
+    fn admit(&self, record: &Record) -> bool {
+        match record.eeg_bytes() {
+            None => {
+                let taken = self.other.fetch_add(1, Ordering::SeqCst);
+                if taken >= OTHER_DEPTH {
+                    self.other.fetch_sub(1, Ordering::SeqCst);
+                    return false;
+                }
+                true
+            }
+            Some(bytes) => {
+                let queued = self.eeg_bytes.fetch_add(bytes, Ordering::SeqCst);
+                let records = self.eeg_records.fetch_add(1, Ordering::SeqCst);
+                if queued.saturating_add(bytes) > MAX_EEG_QUEUE_BYTES
+                    || records >= QUEUE_DEPTH - OTHER_DEPTH
+                {
+                    self.done(record);
+                    return false;
+                }
+                true
+            }
+        }
+    }
+
+    /// `record` left the queue (written, or never queued after all).
+    fn done(&self, record: &Record) {
+        let sub = |n: &AtomicUsize, k: usize| {
+            let _ = n.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| {
+                Some(v.saturating_sub(k))
+            });
+        };
+        match record.eeg_bytes() {
+            None => sub(&self.other, 1),
+            Some(bytes) => {
+                sub(&self.eeg_bytes, bytes);
+                sub(&self.eeg_records, 1);
+            }
+        }
+    }
+}
+
+impl Record {
+    /// The bytes an EEG record holds, `None` for every other record.
+    fn eeg_bytes(&self) -> Option<usize> {
+        match self {
+            Record::Eeg { frames, t_us, .. } => {
+                Some(frames.len() * size_of::<f32>() + t_us.len() * size_of::<i64>())
+            }
+            Record::EegOpened { .. } | Record::ClockOffset { .. } => Some(0),
+            Record::Marker { .. } | Record::Frames { .. } | Record::Finish => None,
+        }
+    }
+}
+
 /// Where the session goes: the XDF file, the LSL outlet, both or neither.
 #[derive(Debug)]
 pub struct Recorder {
@@ -100,6 +172,9 @@ pub struct Recorder {
     path: Option<PathBuf>,
     outlet: bool,
     dropped: std::sync::Arc<AtomicU64>,
+    /// EEG records dropped (an error: the recording lacks samples).
+    eeg_dropped: std::sync::Arc<AtomicU64>,
+    admission: std::sync::Arc<Admission>,
     thread: Mutex<Option<std::thread::JoinHandle<()>>>,
 }
 
@@ -119,6 +194,8 @@ impl Recorder {
             path: None,
             outlet: false,
             dropped: std::sync::Arc::default(),
+            eeg_dropped: std::sync::Arc::default(),
+            admission: std::sync::Arc::default(),
             thread: Mutex::new(None),
         }
     }
@@ -135,6 +212,8 @@ impl Recorder {
         }
         let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE_DEPTH);
         let dropped = std::sync::Arc::new(AtomicU64::new(0));
+        let eeg_dropped = std::sync::Arc::new(AtomicU64::new(0));
+        let admission = std::sync::Arc::new(Admission::default());
         let path = xdf.as_ref().map(|x| x.path().to_owned());
         let has_outlet = outlet.is_some();
         let mut writer = Writer {
@@ -147,6 +226,9 @@ impl Recorder {
             hub,
             dropped: std::sync::Arc::clone(&dropped),
             dropped_reported: 0,
+            eeg_dropped: std::sync::Arc::clone(&eeg_dropped),
+            eeg_dropped_reported: 0,
+            admission: std::sync::Arc::clone(&admission),
             outlet_failed: false,
         };
         let thread = std::thread::Builder::new()
@@ -157,6 +239,8 @@ impl Recorder {
             path,
             outlet: has_outlet,
             dropped,
+            eeg_dropped,
+            admission,
             thread: Mutex::new(Some(thread)),
         })
     }
@@ -171,20 +255,36 @@ impl Recorder {
         self.outlet
     }
 
-    /// Records dropped because the writer's queue was full.
+    /// Records dropped because the writer's queue (or their share of it) was full.
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
     }
 
+    /// EEG records among [`Recorder::dropped`].
+    pub fn eeg_dropped(&self) -> u64 {
+        self.eeg_dropped.load(Ordering::Relaxed)
+    }
+
     fn put(&self, record: Record) {
         let Some(tx) = &self.tx else { return };
+        let eeg = record.eeg_bytes().is_some();
+        let lost = || {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            if eeg {
+                self.eeg_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        };
+        if !self.admission.admit(&record) {
+            return lost();
+        }
         match tx.try_send(record) {
             Ok(()) => {}
             // Full: dropped and counted (the thread warns). Disconnected: finished, nothing to do.
-            Err(TrySendError::Full(_)) => {
-                self.dropped.fetch_add(1, Ordering::Relaxed);
+            Err(TrySendError::Full(r)) => {
+                self.admission.done(&r);
+                lost();
             }
-            Err(TrySendError::Disconnected(_)) => {}
+            Err(TrySendError::Disconnected(r)) => self.admission.done(&r),
         }
     }
 
@@ -409,6 +509,9 @@ struct Writer {
     hub: Weak<Hub>,
     dropped: std::sync::Arc<AtomicU64>,
     dropped_reported: u64,
+    eeg_dropped: std::sync::Arc<AtomicU64>,
+    eeg_dropped_reported: u64,
+    admission: std::sync::Arc<Admission>,
 }
 
 impl Writer {
@@ -423,7 +526,10 @@ impl Writer {
         loop {
             match rx.recv_timeout(TICK) {
                 Ok(Record::Finish) | Err(RecvTimeoutError::Disconnected) => break,
-                Ok(record) => self.handle(record),
+                Ok(record) => {
+                    self.admission.done(&record);
+                    self.handle(record);
+                }
                 Err(RecvTimeoutError::Timeout) => {}
             }
             if self.last_tick.elapsed() >= TICK {
@@ -514,6 +620,19 @@ impl Writer {
                 self.outlet_measured = Instant::now();
             }
         }
+        let eeg_dropped = self.eeg_dropped.load(Ordering::Relaxed);
+        if eeg_dropped > self.eeg_dropped_reported {
+            let n = eeg_dropped - self.eeg_dropped_reported;
+            self.eeg_dropped_reported = eeg_dropped;
+            self.log(
+                LogLevel::Error,
+                format!(
+                    "session recording fell behind: {n} EEG chunks are missing from it (more than \
+                     {} MiB queued)",
+                    MAX_EEG_QUEUE_BYTES >> 20
+                ),
+            );
+        }
         let dropped = self.dropped.load(Ordering::Relaxed);
         if dropped > self.dropped_reported {
             let n = dropped - self.dropped_reported;
@@ -523,5 +642,53 @@ impl Writer {
                 format!("session recording fell behind: {n} records dropped (queue of {QUEUE_DEPTH} full)"),
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod admission_tests {
+    use super::*;
+
+    fn marker() -> Record {
+        Record::Marker {
+            stream: "noir-events".into(),
+            t_us: 0,
+            json: "{}".into(),
+        }
+    }
+
+    fn eeg(n_frames: usize) -> Record {
+        Record::Eeg {
+            key: 1,
+            frames: vec![0.0; n_frames * 8],
+            t_us: vec![0; n_frames],
+        }
+    }
+
+    #[test]
+    fn markers_can_never_take_the_eegs_places() {
+        let a = Admission::default();
+        let n_markers = (0..QUEUE_DEPTH).filter(|_| a.admit(&marker())).count();
+        assert_eq!(n_markers, OTHER_DEPTH);
+        // The queue's other half is still the EEG's.
+        let n_eeg = (0..QUEUE_DEPTH).filter(|_| a.admit(&eeg(10))).count();
+        assert_eq!(n_eeg, QUEUE_DEPTH - OTHER_DEPTH);
+        // A written marker frees its place for the next.
+        a.done(&marker());
+        assert!(a.admit(&marker()));
+        assert!(!a.admit(&marker()));
+    }
+
+    #[test]
+    fn the_eeg_is_bounded_in_bytes() {
+        let a = Admission::default();
+        // 8 channels of f32 and one i64 stamp per frame: 40 bytes a frame; one frame short
+        // of the bound.
+        let big = eeg(MAX_EEG_QUEUE_BYTES / 40 - 1);
+        assert!(a.admit(&big));
+        assert!(a.admit(&eeg(1)));
+        assert!(!a.admit(&eeg(1)), "over the byte bound");
+        a.done(&big);
+        assert!(a.admit(&eeg(1)));
     }
 }
