@@ -269,3 +269,29 @@ fn killed_source_reports_lost() {
         Err(LslError::Lost { .. })
     ));
 }
+
+#[test]
+fn a_stream_beyond_the_bounds_is_refused_before_its_inlet_opens() {
+    use noir_server::acquisition::lsl_source::{LslSource, MAX_CHANNELS, MAX_SFREQ_HZ};
+    let Some(lsl) = lsl() else { return };
+    // Too many channels.
+    let wide = unique("wide");
+    let labels: Vec<String> = (0..MAX_CHANNELS + 1).map(|c| format!("E{c}")).collect();
+    let label_refs: Vec<&str> = labels.iter().map(String::as_str).collect();
+    let _wide = FloatOutlet::new(&lsl, &wide, "EEG", &label_refs, 250.0, &wide).unwrap();
+    let err = LslSource::open(lsl.clone(), &format!("name={wide}"), RESOLVE_TIMEOUT_S)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&format!("advertises {} channels", MAX_CHANNELS + 1)),
+        "{err}"
+    );
+    // Too fast.
+    let fast = unique("fast");
+    let _fast =
+        FloatOutlet::new(&lsl, &fast, "EEG", &["C3", "C4"], 2.0 * MAX_SFREQ_HZ, &fast).unwrap();
+    let err = LslSource::open(lsl, &format!("name={fast}"), RESOLVE_TIMEOUT_S)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("Hz (at most"), "{err}");
+}

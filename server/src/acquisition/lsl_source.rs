@@ -20,6 +20,11 @@ const PULL_TIMEOUT_S: f64 = 0.05;
 pub const CLOCK_EVERY_S: f64 = 5.0;
 /// How long one re-resolve attempt waits while the stream is lost.
 const RERESOLVE_ATTEMPT_S: f64 = 0.5;
+/// Most channels a stream may advertise: checked before an inlet (and its buffer of
+/// [`BUFFER_S`] of samples) is allocated. High-density caps have 256.
+pub const MAX_CHANNELS: usize = 1024;
+/// Highest nominal rate a stream may advertise, Hz (EEG amplifiers reach 16 kHz).
+pub const MAX_SFREQ_HZ: f64 = 50_000.0;
 
 #[derive(Debug)]
 pub struct LslSource {
@@ -35,6 +40,9 @@ pub struct LslSource {
     reresolve_s: Option<f64>,
     /// Server time the stream was lost, while it is.
     lost_since_us: Option<i64>,
+    /// The chosen stream's `source_id` (empty when its outlet gives none): a re-resolved stream
+    /// must be the same source, not another that happens to match the query.
+    source_id: String,
     samples: Vec<f32>,
     stamps: Vec<f64>,
 }
@@ -75,8 +83,9 @@ impl LslSource {
                 detail: "an LSL query is PROP=VALUE, e.g. type=EEG".into(),
             });
         };
-        let inlet = Self::connect(&lsl, prop, value, timeout_s)?;
+        let inlet = Self::connect(&lsl, prop, value, timeout_s, None)?;
         let i = inlet.info();
+        let source_id = i.source_id().to_owned();
         let info = StreamInfo {
             name: format!("{} ({} on {})", i.name(), i.stream_type(), i.hostname()),
             n_channels: i.n_channels(),
@@ -106,22 +115,51 @@ impl LslSource {
             info,
             reresolve_s: None,
             lost_since_us: None,
+            source_id,
             samples: Vec::new(),
             stamps: Vec::new(),
         })
     }
 
-    fn connect(lsl: &Lsl, prop: &str, value: &str, timeout_s: f64) -> Result<Inlet, SourceError> {
+    /// The first stream matching `prop=value` (and, once chosen, of `source_id`), checked
+    /// against the bounds before its inlet is allocated.
+    fn connect(
+        lsl: &Lsl,
+        prop: &str,
+        value: &str,
+        timeout_s: f64,
+        source_id: Option<&str>,
+    ) -> Result<Inlet, SourceError> {
         let query = format!("{prop}={value}");
         let found = lsl
             .resolve(prop, value, timeout_s)
             .map_err(|e| live(&query, &e))?;
-        let Some(info) = found.into_iter().next() else {
+        let Some(info) = found
+            .into_iter()
+            .find(|i| source_id.is_none_or(|id| id.is_empty() || i.source_id() == id))
+        else {
+            let which = source_id.map_or(String::new(), |id| format!(" with source_id {id:?}"));
             return Err(SourceError::Live {
                 stream: query,
-                detail: format!("no LSL stream found within {timeout_s} s"),
+                detail: format!("no LSL stream{which} found within {timeout_s} s"),
             });
         };
+        if info.n_channels() == 0 || info.n_channels() > MAX_CHANNELS {
+            return Err(SourceError::Live {
+                stream: query,
+                detail: format!(
+                    "advertises {} channels (EEG here has 1 to {MAX_CHANNELS}); not opened",
+                    info.n_channels()
+                ),
+            });
+        }
+        let rate_hz = info.nominal_srate_hz();
+        if rate_hz.is_finite() && rate_hz > MAX_SFREQ_HZ {
+            return Err(SourceError::Live {
+                stream: query,
+                detail: format!("advertises {rate_hz} Hz (at most {MAX_SFREQ_HZ} Hz); not opened"),
+            });
+        }
         if !info.channel_format().is_numeric() {
             return Err(SourceError::Live {
                 stream: query,
@@ -162,7 +200,24 @@ impl LslSource {
 
     /// While lost: one short re-resolve attempt. `Ok(true)` once the stream is back.
     fn try_reopen(&mut self, lost_us: i64, now_us: i64) -> Result<bool, SourceError> {
-        match Self::connect(&self.lsl, &self.prop, &self.value, RERESOLVE_ATTEMPT_S) {
+        let pinned = Some(self.source_id.as_str());
+        match Self::connect(
+            &self.lsl,
+            &self.prop,
+            &self.value,
+            RERESOLVE_ATTEMPT_S,
+            pinned,
+        ) {
+            Ok(inlet) if inlet.info().nominal_srate_hz() != self.info.sfreq_hz => {
+                Err(SourceError::Live {
+                    stream: self.info.name.clone(),
+                    detail: format!(
+                        "came back at {} Hz instead of {} Hz",
+                        inlet.info().nominal_srate_hz(),
+                        self.info.sfreq_hz
+                    ),
+                })
+            }
             Ok(inlet) if inlet.info().n_channels() != self.info.n_channels => {
                 Err(SourceError::Live {
                     stream: self.info.name.clone(),
