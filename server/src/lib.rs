@@ -158,9 +158,14 @@ async fn ws_handler(
     if let Some(origin) = headers.get(header::ORIGIN) {
         if !state.origin_allowed(origin) {
             let shown = String::from_utf8_lossy(origin.as_bytes()).into_owned();
+            // The address only in the server's debug log (privacy), never the dashboard's.
+            tracing::debug!(%peer, "origin refused");
             state.hub.log(
                 LogLevel::Warn,
-                format!("refused a websocket from {peer}: origin {shown:?} is not allowed"),
+                format!(
+                    "refused a websocket: origin {:?} is not allowed",
+                    ws::clip_client_text(&shown)
+                ),
             );
             let body = format!(
                 "origin {shown:?} may not open the NOIR websocket; add it to server.allowed_origins\n"

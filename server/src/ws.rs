@@ -284,7 +284,7 @@ impl Conn {
     fn who(&self) -> String {
         match self.joined {
             Some((id, role)) => format!("client {id} ({})", role_name(role)),
-            None => format!("unjoined connection from {}", self.peer),
+            None => "an unjoined connection".to_owned(),
         }
     }
 
@@ -393,13 +393,12 @@ impl Conn {
                 self.send(msg).await;
             }
         }
+        // Privacy: the address stays out of the dashboard's log and the recording (labs follow
+        // their IRB protocol); the server's own debug log has it.
+        tracing::debug!(peer = %self.peer, client_id, "joined");
         self.hub.log(
             LogLevel::Info,
-            format!(
-                "{} joined as {client_name:?} from {}",
-                self.who(),
-                self.peer
-            ),
+            format!("{} joined as {client_name:?}", self.who()),
         );
         Flow::Continue
     }
