@@ -8,6 +8,8 @@ use std::collections::{BTreeMap, BTreeSet};
 /// Which workspace crates each may depend on (normal and build dependencies).
 const ALLOWED: &[(&str, &[&str])] = &[
     ("noir-protocol", &[]),
+    // Test support, a dev-dependency only: the one way a test skips.
+    ("noir-testkit", &[]),
     ("noir-decode", &[]),
     ("noir-bddl", &[]),
     ("noir-robot", &["noir-bddl"]),

@@ -38,8 +38,11 @@ use noir_server::tasks::tasks_check;
 fn scratch(name: &str) -> Option<std::path::PathBuf> {
     init_test_logging();
     if !std::path::Path::new("/usr/bin/chromium").exists() {
-        eprintln!(
-            "SKIPPED: the {name} session e2e, because /usr/bin/chromium is not installed (scripts/setup installs it)"
+        noir_testkit::skip(
+            "session_demo",
+            &format!(
+                "the {name} session e2e, because /usr/bin/chromium is not installed (scripts/setup installs it)"
+            ),
         );
         return None;
     }
@@ -362,8 +365,9 @@ fn strings<'a>(xdf: &'a XdfFile, name: Option<&str>) -> Vec<&'a str> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
     let Some((mi, ssvep)) = sets() else {
-        eprintln!(
-            "SKIPPED: the replay session e2e, because ../shared/data/eeg/npz (physionet_S001_4class.npz, kalunga_s01_k1.npz) is not beside the checkout"
+        noir_testkit::skip(
+            "session_demo",
+            "the replay session e2e, because ../shared/data/eeg/npz (physionet_S001_4class.npz, kalunga_s01_k1.npz) is not beside the checkout",
         );
         return;
     };
@@ -408,8 +412,9 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
             if noir_ros::roscore::on_path("roscore").is_some() {
                 Some(ros_robot(&mut config, &spec).await)
             } else {
-                eprintln!(
-                    "SKIPPED: WipeSpill over ROS (roscore not found; scripts/setup installs Debian's ros-core): run on the simulator instead"
+                noir_testkit::skip(
+                    "session_demo",
+                    "WipeSpill over ROS (roscore not found; scripts/setup installs Debian's ros-core): run on the simulator instead",
                 );
                 None
             }

@@ -26,9 +26,12 @@ fn check(paths: &[&Path]) -> (bool, serde_json::Value) {
 fn the_real_definitions_all_parse_with_the_reference_totals() {
     let dir = root().join("../shared/data/bddl/activity_definitions");
     if !dir.is_dir() {
-        eprintln!(
-            "SKIPPED: {} is missing; checking the repository's 11 copied definitions only",
-            dir.display()
+        noir_testkit::skip(
+            "bddl_cli",
+            &format!(
+                "{} is missing; checking the repository's 11 copied definitions only",
+                dir.display()
+            ),
         );
         let fixtures = root().join("shared/bddl/tests/fixtures/definitions");
         let (ok, r) = check(&[&fixtures]);

@@ -69,7 +69,10 @@ fn camera() -> Option<Camera> {
         Ok(c) => Some(c),
         Err(e) => {
             // scripts/setup installs lavapipe, so CI always has an adapter; say so if not.
-            eprintln!("SKIPPED: no camera on this machine: {e}");
+            noir_testkit::skip(
+                "the camera tests",
+                &format!("no camera on this machine: {e}"),
+            );
             None
         }
     }

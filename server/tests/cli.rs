@@ -184,8 +184,9 @@ fn exits_cleanly(child: &mut std::process::Child, timeout: Duration, signal: &st
 #[test]
 fn robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint() {
     if noir_ros::roscore::on_path("rostopic").is_none() {
-        eprintln!(
-            "SKIPPED: robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint, because rostopic is not on PATH (scripts/setup installs Debian's ros-core)"
+        noir_testkit::skip(
+            "the CLI tests",
+            "robot_sim_stands_in_for_a_ros_robot_and_stops_on_sigint, because rostopic is not on PATH (scripts/setup installs Debian's ros-core)",
         );
         return;
     }
@@ -255,7 +256,10 @@ fn learn_train_trains_on_a_participants_habits() {
         .join("efficientnet_lite0.onnx");
     if !model.is_file() && !fetched.is_file() {
         assert!(std::env::var_os("CI").is_none(), "CI must have the encoder");
-        eprintln!("SKIPPED: no efficientnet_lite0.onnx (scripts/fetch-models)");
+        noir_testkit::skip(
+            "the CLI tests",
+            "no efficientnet_lite0.onnx (scripts/fetch-models)",
+        );
         return;
     }
     let dir = std::env::temp_dir().join(format!("noir-learn-train-{}", std::process::id()));

@@ -13,7 +13,7 @@ fn annotations_match_mne_on_physionet_files() {
     let root =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eeg/mi_physionet_eegbci");
     if !root.is_dir() {
-        eprintln!("skipped: {} not found", root.display());
+        noir_testkit::skip("edf_annotations", &format!("{} not found", root.display()));
         return;
     }
     let want: Value =

@@ -28,7 +28,7 @@ fn shared_eeg(rel: &str) -> Option<PathBuf> {
     if path.exists() {
         Some(path)
     } else {
-        eprintln!("skipped: {} not found", path.display());
+        noir_testkit::skip("eval", &format!("{} not found", path.display()));
         None
     }
 }
@@ -488,7 +488,10 @@ fn written_npz_reads_back_in_rust_and_numpy() {
 
     let python = workspace_root().join("build/venv/bin/python");
     if !python.exists() {
-        eprintln!("skipped: {} not found (numpy read-back)", python.display());
+        noir_testkit::skip_unbuilt(
+            "eval",
+            &format!("{} not found (numpy read-back)", python.display()),
+        );
         return;
     }
     let script = "import sys, numpy as np\n\

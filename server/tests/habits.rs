@@ -24,11 +24,7 @@ fn png(image: &RgbImage) -> Vec<u8> {
 }
 
 fn skip(what: &str) {
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI must run the learning test, but {what}"
-    );
-    eprintln!("SKIPPED: {what}");
+    noir_testkit::skip("the learning test", what);
 }
 
 #[test]

@@ -15,11 +15,7 @@ use noir_server::learning::dataset::{DatasetConfig, Split};
 use noir_server::learning::eval::{self, EvalConfig};
 
 fn skip(what: &str) {
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI must run the learning eval, but {what}"
-    );
-    eprintln!("SKIPPED: {what}");
+    noir_testkit::skip("the learning eval", what);
 }
 
 /// Why the learning eval cannot run here, if it cannot.

@@ -21,11 +21,7 @@ fn images_dir() -> PathBuf {
 
 /// Skip (saying why) outside CI; fail under CI, where everything must be present.
 fn skip(what: &str) {
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI must run the perception tests, but {what}"
-    );
-    eprintln!("SKIPPED: {what}");
+    noir_testkit::skip("the perception tests", what);
 }
 
 /// One detector for all tests (loading the model takes a moment); `None` when something is

@@ -99,7 +99,7 @@ fn a_real_edf_file_replays_into_xdf_with_its_annotations() {
     let edf = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/data/eeg/mi_physionet_eegbci/S001/S001R04.edf");
     if !edf.is_file() {
-        eprintln!("skipped: {} not found", edf.display());
+        noir_testkit::skip("record", &format!("{} not found", edf.display()));
         return;
     }
     let path = out("physionet.xdf");

@@ -18,9 +18,9 @@ fn lsl_python() -> Option<PathBuf> {
         .map(|p| PathBuf::from(p.trim()))
         .filter(|p| p.is_file());
     if py.is_none() {
-        eprintln!(
-            "skipped: no pylsl python in {} (run scripts/setup)",
-            file.display()
+        noir_testkit::skip(
+            "record_lsl",
+            &format!("no pylsl python in {} (run scripts/setup)", file.display()),
         );
     }
     py

@@ -17,7 +17,7 @@ fn physionet(file: &str) -> Option<edf::EdfRecording> {
         .join(&file[..4])
         .join(format!("{file}.edf"));
     if !path.is_file() {
-        eprintln!("skipped: {} not found", path.display());
+        noir_testkit::skip("replay", &format!("{} not found", path.display()));
         return None;
     }
     Some(edf::read(&path).unwrap())

@@ -66,7 +66,10 @@ while True:
 async fn lsl_eeg_in_and_events_out_of_a_running_server() {
     let t0 = Instant::now();
     let (Some(_liblsl), Some(py)) = (lsl_env("NOIR_LIBLSL"), lsl_env("NOIR_LSL_PYTHON")) else {
-        eprintln!("SKIPPED: build/lsl.env names no liblsl or pylsl python (run scripts/setup)");
+        noir_testkit::skip(
+            "serve_lsl",
+            "build/lsl.env names no liblsl or pylsl python (run scripts/setup)",
+        );
         return;
     };
     let name = format!("noir-serve-lsl-{}", std::process::id());
@@ -275,7 +278,7 @@ async fn lsl_eeg_in_and_events_out_of_a_running_server() {
     );
 
     match python_with("pyxdf") {
-        Err(why) => eprintln!("SKIPPED the pyxdf half of this test: {why}"),
+        Err(why) => noir_testkit::skip("serve_lsl", &format!("the pyxdf half of this test: {why}")),
         Ok(python) => {
             // pyxdf's defaults apply the clock offsets: every stream moves onto LSL's clock by
             // the same amount, so the EEG still ends where the events do.

@@ -180,7 +180,7 @@ async fn a_killed_server_leaves_its_session_readable_to_the_last_second() {
 
     // pyxdf, the reference reader, loads the killed file too.
     match python_with("pyxdf") {
-        Err(why) => eprintln!("SKIPPED the pyxdf half of this test: {why}"),
+        Err(why) => noir_testkit::skip("serve_xdf", &format!("the pyxdf half of this test: {why}")),
         Ok(python) => {
             let streams = pyxdf_summary(&python, &path, false);
             let streams = streams.as_array().unwrap();

@@ -53,7 +53,10 @@ fn the_camera_sees_the_objects_and_follows_a_pick_and_place() {
     let mut camera = match Camera::new(640, 480) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("SKIPPED: no camera on this machine: {e}");
+            noir_testkit::skip(
+                "the simulator camera tests",
+                &format!("no camera on this machine: {e}"),
+            );
             return;
         }
     };
@@ -131,7 +134,10 @@ fn what_is_inside_an_open_container_is_seen() {
     let mut camera = match Camera::new(640, 480) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("SKIPPED: no camera on this machine: {e}");
+            noir_testkit::skip(
+                "the simulator camera tests",
+                &format!("no camera on this machine: {e}"),
+            );
             return;
         }
     };
@@ -190,7 +196,10 @@ fn the_tiago_camera_sees_every_object_of_its_task() {
     let camera = match Camera::new(640, 480) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("SKIPPED: no camera on this machine: {e}");
+            noir_testkit::skip(
+                "the simulator camera tests",
+                &format!("no camera on this machine: {e}"),
+            );
             return;
         }
     };

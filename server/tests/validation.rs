@@ -34,7 +34,10 @@ fn shared_eeg(what: &str) -> Option<PathBuf> {
     if path.is_dir() {
         Some(path)
     } else {
-        eprintln!("skipped: {what}: {} not found", path.display());
+        noir_testkit::skip(
+            "validation",
+            &format!("{what}: {} not found", path.display()),
+        );
         None
     }
 }

@@ -424,7 +424,7 @@ fn pyxdf_reads_every_stream_exactly() {
     let python = match pyxdf_python() {
         Ok(p) => p,
         Err(why) => {
-            eprintln!("skipped: pyxdf read-back: {why}");
+            noir_testkit::skip("xdf", &format!("pyxdf read-back: {why}"));
             return;
         }
     };
@@ -607,7 +607,7 @@ fn a_killed_writer_leaves_a_readable_file() {
     let python = match pyxdf_python() {
         Ok(p) => p,
         Err(why) => {
-            eprintln!("skipped: pyxdf read-back after kill -9: {why}");
+            noir_testkit::skip("xdf", &format!("pyxdf read-back after kill -9: {why}"));
             return;
         }
     };

@@ -24,11 +24,7 @@ fn images_dir() -> PathBuf {
 
 /// Skip (saying why) outside CI; fail under CI, where everything must be present.
 fn skip(what: &str) {
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI must run the encoder tests, but {what}"
-    );
-    eprintln!("skipped: {what}");
+    noir_testkit::skip("the encoder tests", what);
 }
 
 /// One encoder for all tests; `None` when something is missing, after saying what.

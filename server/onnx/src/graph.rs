@@ -378,17 +378,19 @@ mod tests {
 
     /// The real backbone: its stage outputs come back from ONNX Runtime with their NCHW shapes.
     #[test]
-    #[allow(clippy::print_stderr)] // says why it skipped
     fn onnx_runtime_returns_an_appended_feature_map() {
         let path = crate::models_dir().join("efficientnet_lite0.onnx");
         let Ok(model) = std::fs::read(&path) else {
-            eprintln!("SKIPPED: {} is missing", path.display());
+            noir_testkit::skip(
+                "the feature map test",
+                &format!("{} is missing", path.display()),
+            );
             return;
         };
         let lib = match crate::runtime::locate(None) {
             Ok(lib) => lib,
             Err(e) => {
-                eprintln!("SKIPPED: no ONNX Runtime: {e}");
+                noir_testkit::skip("the feature map test", &format!("no ONNX Runtime: {e}"));
                 return;
             }
         };

@@ -27,12 +27,7 @@ const TOLERANCE: f32 = 1e-4;
 const IMAGES: [&str; 3] = ["coffee.png", "chelsea.png", "astronaut.png"];
 
 fn skip(what: &str) {
-    // scripts/test prepares everything these need: missing there is a failure, not a skip.
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI must run the conversion tests, but {what}"
-    );
-    eprintln!("SKIPPED: {what}");
+    noir_testkit::skip("the conversion tests", what);
 }
 
 /// What every conversion test needs; `None` after saying what is missing.

@@ -119,9 +119,9 @@ fn ms(d: Duration) -> f64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rosbridge_backend_with_roslibpy_as_the_controller() {
     let Some(python) = roslibpy_python() else {
-        eprintln!(
-            "SKIPPED: rosbridge_backend_with_roslibpy_as_the_controller because roslibpy not found \
-             (scripts/setup makes build/ros-venv; or set NOIR_ROSLIBPY_PYTHON)"
+        noir_testkit::skip(
+            "rosbridge_backend_with_roslibpy_as_the_controller",
+            "roslibpy not found (scripts/setup makes build/ros-venv; or set NOIR_ROSLIBPY_PYTHON)",
         );
         return;
     };

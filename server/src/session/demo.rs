@@ -508,9 +508,9 @@ mod tests {
         let npz = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eeg/npz");
         let mi = npz.join("physionet_S001_4class.npz");
         if !mi.is_file() {
-            eprintln!(
-                "SKIPPED: the accepted replay sets, because {} is missing",
-                mi.display()
+            noir_testkit::skip(
+                "the accepted replay sets",
+                &format!("{} is missing", mi.display()),
             );
             return;
         }

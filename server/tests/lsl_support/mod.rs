@@ -23,7 +23,7 @@ pub fn lsl() -> Option<Lsl> {
     match Lsl::locate() {
         Ok(path) => Some(Lsl::load(&path).expect("liblsl found but does not load")),
         Err(e) => {
-            eprintln!("skipped: {e}");
+            noir_testkit::skip("the LSL tests", &format!("{e}"));
             None
         }
     }
@@ -45,10 +45,9 @@ pub fn python() -> Option<PathBuf> {
     if p.is_file() {
         Some(p)
     } else {
-        eprintln!(
-            "skipped: {} names {} (missing)",
-            file.display(),
-            p.display()
+        noir_testkit::skip(
+            "the LSL tests",
+            &format!("{} names {} (missing)", file.display(), p.display()),
         );
         None
     }
@@ -59,7 +58,7 @@ pub fn lsl_and_python() -> Option<(Lsl, PathBuf)> {
     match python() {
         Some(py) => Some((lsl, py)),
         None => {
-            eprintln!("skipped: no pylsl python (run scripts/setup)");
+            noir_testkit::skip("the LSL tests", "no pylsl python (run scripts/setup)");
             None
         }
     }

@@ -159,11 +159,14 @@ fn assert_all_agree(root: &Path, files: &[String], rows: &BTreeMap<String, Row>)
 fn every_real_definition_parses_round_trips_and_agrees_with_the_reference_parser() {
     let root = crate_dir().join("../../../shared/data/bddl/activity_definitions");
     if !root.is_dir() {
-        eprintln!(
-            "SKIPPED the 1016 real BEHAVIOR definitions: {} is absent (clone ../shared beside \
+        noir_testkit::skip(
+            "the real BEHAVIOR definitions",
+            &format!(
+                "the 1016 real BEHAVIOR definitions: {} is absent (clone ../shared beside \
              the workspace); only the copies in tests/fixtures/definitions are checked, by \
              fixture_copies_agree_with_the_reference_parser",
-            root.display()
+                root.display()
+            ),
         );
         return;
     }

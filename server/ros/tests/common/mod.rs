@@ -36,8 +36,9 @@ pub fn ros_installed(test: &str) -> bool {
     if on_path("roscore").is_some() && on_path("rostopic").is_some() {
         return true;
     }
-    eprintln!(
-        "SKIPPED: {test} because roscore not found (scripts/setup installs Debian's ros-core)"
+    noir_testkit::skip(
+        test,
+        "roscore not found (scripts/setup installs Debian's ros-core)",
     );
     false
 }

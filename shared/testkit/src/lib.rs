@@ -1,0 +1,84 @@
+//! Test support for the workspace's suites: the one way a test skips.
+//!
+//! A test whose prerequisite is missing (a tool, a data set, a model, a browser) calls [`skip`]
+//! and returns. Under CI (`CI` set), where `scripts/setup` has run and `../shared` is beside the
+//! checkout, that is a failure naming what is missing; locally it is a skip that says so on
+//! stderr and is appended to the run's skip list (`$NOIR_SKIP_LOG`), which `scripts/test` counts
+//! and prints at the end (`cargo test` hides a passing test's output).
+
+#![allow(clippy::print_stderr)] // a skip says so on stderr
+
+use std::io::Write as _;
+
+/// The environment variable naming the file skips are listed in.
+pub const SKIP_LOG_ENV: &str = "NOIR_SKIP_LOG";
+
+/// `test` cannot run because `missing` (what, and the command that brings it). Panics under
+/// CI; otherwise prints and lists the skip. The caller returns after it.
+#[track_caller]
+pub fn skip(test: &str, missing: &str) {
+    let missing = missing.replace('\n', " ");
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "CI must run {test}, but {missing}"
+    );
+    record(test, &missing, "");
+}
+
+/// `test` cannot run part of its checks because `missing` is something `scripts/test` does not
+/// build yet (the Python reference venv of `scripts/setup --reference`): listed as a skip
+/// everywhere, CI included, so the gap stays visible until the suite builds it.
+pub fn skip_unbuilt(test: &str, missing: &str) {
+    record(
+        test,
+        &missing.replace('\n', " "),
+        " (not built by scripts/test)",
+    );
+}
+
+fn record(test: &str, missing: &str, note: &str) {
+    eprintln!("SKIPPED: {test}: {missing}{note}");
+    if let Some(path) = std::env::var_os(SKIP_LOG_ENV) {
+        list(
+            std::path::Path::new(&path),
+            test,
+            &format!("{missing}{note}"),
+        );
+    }
+}
+
+/// Append the skip to the list at `path`, one write per line (parallel tests append whole
+/// lines); a list that cannot be written is said, not fatal.
+fn list(path: &std::path::Path, test: &str, why: &str) {
+    let line = format!("{test}\t{why}\n");
+    let written = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .and_then(|mut f| f.write_all(line.as_bytes()));
+    if let Err(e) = written {
+        eprintln!(
+            "noir-testkit: cannot list the skip in {}: {e}",
+            path.display()
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn skips_are_listed_one_line_each() {
+        let path = std::env::temp_dir().join(format!("noir-skips-{}.txt", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        list(&path, "a", "no roscore");
+        list(&path, "b", "no model");
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            "a\tno roscore\nb\tno model\n"
+        );
+        let _ = std::fs::remove_file(&path);
+    }
+}
