@@ -3,15 +3,16 @@
 //! A test whose prerequisite is missing (a tool, a data set, a model, a browser) calls [`skip`]
 //! and returns. Under CI (`CI` set), where `scripts/setup` has run and `../shared` is beside the
 //! checkout, that is a failure naming what is missing; locally it is a skip that says so on
-//! stderr and is appended to the run's skip list (`$NOIR_SKIP_LOG`), which `scripts/test` counts
-//! and prints at the end (`cargo test` hides a passing test's output).
+//! stderr and is appended to the run's skip list (`$TESTKIT_SKIP_LOG`: not `NOIR_`-prefixed,
+//! which the server would read as config), which `scripts/test` counts and prints at the end
+//! (`cargo test` hides a passing test's output).
 
 #![allow(clippy::print_stderr)] // a skip says so on stderr
 
 use std::io::Write as _;
 
 /// The environment variable naming the file skips are listed in.
-pub const SKIP_LOG_ENV: &str = "NOIR_SKIP_LOG";
+pub const SKIP_LOG_ENV: &str = "TESTKIT_SKIP_LOG";
 
 /// `test` cannot run because `missing` (what, and the command that brings it). Panics under
 /// CI; otherwise prints and lists the skip. The caller returns after it.
