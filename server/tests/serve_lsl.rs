@@ -82,7 +82,7 @@ async fn lsl_eeg_in_and_events_out_of_a_running_server() {
     let mut serve = Serve::start(
         &dir,
         &format!(
-            "[eeg]\nsource = \"lsl:name={name}\"\n\n[recording]\ndir = {rec:?}\n\n[lsl]\nmarker_outlet = true\n"
+            "[eeg]\nsource = \"lsl:name={name}\"\nssvep_channels = [\"Cz\"]\nmi_channels = [\"C3\", \"Cz\", \"C4\"]\n\n[recording]\ndir = {rec:?}\n\n[lsl]\nmarker_outlet = true\n"
         ),
     );
     let path = serve.recording.clone().unwrap();
@@ -310,4 +310,47 @@ async fn lsl_eeg_in_and_events_out_of_a_running_server() {
         }
     }
     eprintln!("test took {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+#[tokio::test]
+async fn a_stream_at_another_rate_or_without_the_cap_is_refused_by_name() {
+    let (Some(_liblsl), Some(py)) = (lsl_env("NOIR_LIBLSL"), lsl_env("NOIR_LSL_PYTHON")) else {
+        noir_testkit::skip(
+            "serve_lsl",
+            "build/lsl.env names no liblsl or pylsl python (run scripts/setup)",
+        );
+        return;
+    };
+    let name = format!("noir-serve-lsl-refused-{}", std::process::id());
+    let mut eeg = Py::spawn(&py, EEG_OUTLET, &[&name]);
+    assert_eq!(eeg.line(), "ready");
+    for (extra, said) in [
+        // The default [eeg] sets want occipital sites the 3-channel stream lacks.
+        (String::new(), "eeg.ssvep_channels".to_owned()),
+        (
+            "sfreq_hz = 500\nssvep_channels = [\"Cz\"]\nmi_channels = [\"C3\"]\n".to_owned(),
+            "runs at 200 Hz but eeg.sfreq_hz is 500 Hz".to_owned(),
+        ),
+    ] {
+        let dir = tmp_dir("serve-lsl-refused");
+        let serve = Serve::start(
+            &dir,
+            &format!("[eeg]\nsource = \"lsl:name={name}\"\n{extra}\n[recording]\ndir = \"\"\n"),
+        );
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !serve.log_text().contains(&said) {
+            assert!(
+                Instant::now() < deadline,
+                "no refusal naming {said:?}: {}",
+                serve.log_text()
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let log = serve.log_text();
+        assert!(log.contains("refused:"), "{log}");
+        assert!(!log.contains("streaming into the ring"), "{log}");
+        drop(serve);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    drop(eeg);
 }

@@ -284,6 +284,8 @@ pub(super) struct Acquire {
     pub feed: Arc<FrameFeed>,
     pub sim: SimConfig,
     pub replay: crate::config::ReplaySection,
+    /// `[eeg]`: a lab's stream (LSL) must run at `sfreq_hz` and hold the SSVEP and MI sets.
+    pub eeg: crate::config::EegConfig,
     pub intent: Arc<Mutex<LiveIntent>>,
     pub stop: Arc<AtomicBool>,
 }
@@ -460,6 +462,10 @@ impl Acquire {
             let lsl = Lsl::load_default().map_err(|e| e.to_string())?;
             let source = LslSource::open_on(lsl, query, LSL_RESOLVE_S, Arc::clone(&self.clock))
                 .map_err(|e| e.to_string())?;
+            // A wrong amplifier rate or cap is refused here, before a sample reaches a
+            // decoder (what `noir record --check` says, enforced while serving).
+            crate::acquisition::check::stream_matches(source.info(), &self.eeg)
+                .map_err(|e| format!("refused: {e} (set the amplifier, or [eeg] in the config)"))?;
             // LSL carries no unit we could trust; leave it unstated.
             return Ok((Box::new(source), ""));
         }

@@ -173,6 +173,7 @@ impl Live {
             feed: Arc::clone(&feed),
             sim,
             replay: config.replay.clone(),
+            eeg: config.eeg.clone(),
             intent: Arc::clone(&intent),
             stop: Arc::clone(&stop),
         };
