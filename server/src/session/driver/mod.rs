@@ -4,6 +4,10 @@
 //! EEG, the calibrated MI and EMG models) and the simulated robot, until the task's BDDL goal
 //! holds. Every record of the loop goes into the session's XDF (`noir-session`) and the
 //! dashboard log.
+//!
+//! One file per stage (`what`, `how`, `cursor`, `confirm`, `suggest`, `execute`), each an
+//! `impl Runner` block acting through the `context::SessionContext`; a skill runs only inside
+//! `skill::RunningSkill`, watched by `monitor::ClenchMonitor`. ARCHITECTURE.md has the map.
 
 mod choice;
 mod confirm;
