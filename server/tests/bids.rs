@@ -191,7 +191,7 @@ fn a_session_exports_to_bids_that_our_reader_and_mne_bids_read_back() {
     // (2) mne-bids.
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../build/venv/bin/python");
     if !python.is_file() {
-        noir_testkit::skip_unbuilt(
+        noir_testkit::skip(
             "bids",
             &format!("{} not found (run scripts/setup)", python.display()),
         );
@@ -234,7 +234,7 @@ print(json.dumps(out))
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     if let Some(why) = got.get("skipped") {
-        noir_testkit::skip_unbuilt("bids", &format!("mne-bids not importable: {why}"));
+        noir_testkit::skip("bids", &format!("mne-bids not importable: {why}"));
         return;
     }
     assert_eq!(got["sfreq"], 250.0);
@@ -262,9 +262,7 @@ print(json.dumps(out))
         );
     }
     match &got["invalid_names"] {
-        serde_json::Value::Null => {
-            noir_testkit::skip_unbuilt("bids", "bids-validator not installed")
-        }
+        serde_json::Value::Null => noir_testkit::skip("bids", "bids-validator not installed"),
         bad => assert_eq!(bad, &serde_json::json!([]), "names bids-validator rejects"),
     }
 }

@@ -488,7 +488,7 @@ fn written_npz_reads_back_in_rust_and_numpy() {
 
     let python = workspace_root().join("build/venv/bin/python");
     if !python.exists() {
-        noir_testkit::skip_unbuilt(
+        noir_testkit::skip(
             "eval",
             &format!("{} not found (numpy read-back)", python.display()),
         );

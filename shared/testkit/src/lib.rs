@@ -23,28 +23,13 @@ pub fn skip(test: &str, missing: &str) {
         std::env::var_os("CI").is_none(),
         "CI must run {test}, but {missing}"
     );
-    record(test, &missing, "");
+    record(test, &missing);
 }
 
-/// `test` cannot run part of its checks because `missing` is something `scripts/test` does not
-/// build yet (the Python reference venv of `scripts/setup --reference`): listed as a skip
-/// everywhere, CI included, so the gap stays visible until the suite builds it.
-pub fn skip_unbuilt(test: &str, missing: &str) {
-    record(
-        test,
-        &missing.replace('\n', " "),
-        " (not built by scripts/test)",
-    );
-}
-
-fn record(test: &str, missing: &str, note: &str) {
-    eprintln!("SKIPPED: {test}: {missing}{note}");
+fn record(test: &str, missing: &str) {
+    eprintln!("SKIPPED: {test}: {missing}");
     if let Some(path) = std::env::var_os(SKIP_LOG_ENV) {
-        list(
-            std::path::Path::new(&path),
-            test,
-            &format!("{missing}{note}"),
-        );
+        list(std::path::Path::new(&path), test, missing);
     }
 }
 
