@@ -32,7 +32,10 @@ impl Runner {
             return Some("the prompt has no EMG window".into());
         };
         if let Some(why) = &window.invalidated {
-            return Some(format!("the page voided the window ({})", clip(why)));
+            return Some(format!(
+                "the page voided the window ({})",
+                crate::ws::clip_client_text(why)
+            ));
         }
         let participants = self.ctx.hub.participant_ids();
         let acknowledged: Vec<ClientId> = self.ctx.stimulus.with_log(|l| {
@@ -183,19 +186,6 @@ impl Runner {
 
 /// A clench decision and the window's EMG score over the calibrated threshold (above 1: a
 /// clench).
-/// `text` cut to a few hundred bytes on one line, for the log (it may come from a client).
-fn clip(text: &str) -> String {
-    let mut out: String = text
-        .chars()
-        .take(200)
-        .map(|c| if c.is_control() { ' ' } else { c })
-        .collect();
-    if text.chars().count() > 200 {
-        out.push('…');
-    }
-    out
-}
-
 fn emg_ratio(emg: &crate::session::models::EmgModel, data: &[f64]) -> Result<(bool, f64), String> {
     let (clenched, score) = emg.model.predict(data).map_err(|e| e.to_string())?;
     Ok((clenched, score / emg.model.threshold.max(f64::MIN_POSITIVE)))

@@ -25,26 +25,7 @@ impl Runner {
             &state,
         ) {
             Ok(c) => c,
-            Err(e) => {
-                self.ctx.hub.log(
-                    LogLevel::Warn,
-                    format!("session execute: {skill} refused: {e}"),
-                );
-                self.ctx.log.skills.push(SkillRecord {
-                    skill: skill.into(),
-                    object_id: object_id.into(),
-                    start_us,
-                    end_us: start_us,
-                    outcome: format!("refused: {e}"),
-                    command: None,
-                    interrupt: None,
-                });
-                return Ok(Event::SkillFinished {
-                    outcome: SkillOutcome::Failed {
-                        reason: e.to_string(),
-                    },
-                });
-            }
+            Err(e) => return Ok(self.refused(skill, object_id, start_us, None, &e)),
         };
         let alert_hub = Arc::clone(&self.ctx.hub);
         let started = RunningSkill::start(
@@ -56,26 +37,7 @@ impl Runner {
         );
         let mut running = match started {
             Ok(r) => r,
-            Err(e) => {
-                self.ctx.hub.log(
-                    LogLevel::Warn,
-                    format!("session execute: {skill} refused: {e}"),
-                );
-                self.ctx.log.skills.push(SkillRecord {
-                    skill: skill.into(),
-                    object_id: object_id.into(),
-                    start_us,
-                    end_us: self.ctx.now(),
-                    outcome: format!("refused: {e}"),
-                    command: Some(command),
-                    interrupt: None,
-                });
-                return Ok(Event::SkillFinished {
-                    outcome: SkillOutcome::Failed {
-                        reason: e.to_string(),
-                    },
-                });
-            }
+            Err(e) => return Ok(self.refused(skill, object_id, start_us, Some(command), &e)),
         };
         self.ctx
             .info(format!("session execute: {skill} on {}", short(object_id)));
@@ -297,6 +259,35 @@ impl Runner {
             tracing::info!(skill, "halted: {why}");
         }
         Ok(Event::SkillFinished { outcome })
+    }
+
+    /// A skill the robot (or the catalog) refused: logged and recorded, the robot untouched.
+    fn refused(
+        &mut self,
+        skill: &str,
+        object_id: &str,
+        start_us: i64,
+        command: Option<noir_robot::SkillCommand>,
+        e: &dyn std::fmt::Display,
+    ) -> Event {
+        self.ctx.hub.log(
+            LogLevel::Warn,
+            format!("session execute: {skill} refused: {e}"),
+        );
+        self.ctx.log.skills.push(SkillRecord {
+            skill: skill.into(),
+            object_id: object_id.into(),
+            start_us,
+            end_us: self.ctx.now(),
+            outcome: format!("refused: {e}"),
+            command,
+            interrupt: None,
+        });
+        Event::SkillFinished {
+            outcome: SkillOutcome::Failed {
+                reason: e.to_string(),
+            },
+        }
     }
 
     pub(super) fn check_goal(&mut self) -> Result<Event, SessionFailure> {

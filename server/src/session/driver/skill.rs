@@ -300,6 +300,18 @@ mod tests {
         Arc::new(Mutex::new(r))
     }
 
+    /// `command` started on `robot` with a time limit of `timeout_s`, no alert.
+    fn start(robot: &Robot, command: &SkillCommand, timeout_s: f64) -> RunningSkill {
+        RunningSkill::start(
+            Arc::clone(robot),
+            command,
+            ServerClock::default(),
+            timeout_s,
+            |_| {},
+        )
+        .unwrap()
+    }
+
     fn skill_of(robot: &Robot) -> SkillStatus {
         lock(robot).state().skill
     }
@@ -330,14 +342,7 @@ mod tests {
     async fn a_skill_over_its_time_limit_is_halted_and_stays_still() {
         let (sim, pick) = franka();
         let robot = shared(sim);
-        let mut run = RunningSkill::start(
-            Arc::clone(&robot),
-            &pick,
-            ServerClock::default(),
-            0.2,
-            |_| {},
-        )
-        .unwrap();
+        let mut run = start(&robot, &pick, 0.2);
         let end = run.finish().await;
         assert_eq!(end.halt, Some(HaltCause::TimedOut));
         assert!(!end.unconfirmed);
@@ -359,14 +364,7 @@ mod tests {
     async fn a_requested_stop_is_confirmed_by_the_robot() {
         let (sim, pick) = franka();
         let robot = shared(sim);
-        let mut run = RunningSkill::start(
-            Arc::clone(&robot),
-            &pick,
-            ServerClock::default(),
-            30.0,
-            |_| {},
-        )
-        .unwrap();
+        let mut run = start(&robot, &pick, 30.0);
         tokio::time::sleep(Duration::from_millis(100)).await;
         assert!(skill_of(&robot).is_running());
         run.request_stop();
@@ -380,14 +378,7 @@ mod tests {
     async fn dropping_a_running_skill_halts_the_robot() {
         let (sim, pick) = franka();
         let robot = shared(sim);
-        let run = RunningSkill::start(
-            Arc::clone(&robot),
-            &pick,
-            ServerClock::default(),
-            30.0,
-            |_| {},
-        )
-        .unwrap();
+        let run = start(&robot, &pick, 30.0);
         tokio::time::sleep(Duration::from_millis(100)).await;
         assert!(skill_of(&robot).is_running());
         let dropped = Instant::now();
@@ -433,14 +424,7 @@ mod tests {
     async fn a_stop_the_robot_ignores_is_reported_unconfirmed() {
         let (sim, pick) = franka();
         let robot = shared(Deaf(sim));
-        let mut run = RunningSkill::start(
-            Arc::clone(&robot),
-            &pick,
-            ServerClock::default(),
-            30.0,
-            |_| {},
-        )
-        .unwrap();
+        let mut run = start(&robot, &pick, 30.0);
         run.request_stop();
         let end = run.finish().await;
         assert_eq!(end.halt, Some(HaltCause::Requested));
