@@ -451,14 +451,14 @@ impl Link {
 
     fn enqueue(&mut self, item: Outgoing) -> Vec<Effect> {
         let mut effects = Vec::new();
-        if self.queue.len() >= self.config.max_queued.max(1) {
-            if let Some(dropped) = self.queue.pop_front() {
-                self.n_dropped += 1;
-                effects.push(Effect::Warn(format!(
-                    "outgoing queue full ({} messages): dropped the oldest, {dropped:?}",
-                    self.config.max_queued
-                )));
-            }
+        if self.queue.len() >= self.config.max_queued.max(1)
+            && let Some(dropped) = self.queue.pop_front()
+        {
+            self.n_dropped += 1;
+            effects.push(Effect::Warn(format!(
+                "outgoing queue full ({} messages): dropped the oldest, {dropped:?}",
+                self.config.max_queued
+            )));
         }
         self.queue.push_back(item);
         effects

@@ -419,13 +419,13 @@ impl SessionConfig {
                 return Err((key(k), format!("{v} s is outside {min}..=60 s")));
             }
         }
-        if let Some(v) = self.ssvep_calibration_window_s {
-            if !(v.is_finite() && (1.2..=60.0).contains(&v)) {
-                return Err((
-                    key("ssvep_calibration_window_s"),
-                    format!("{v} s is outside 1.2..=60 s"),
-                ));
-            }
+        if let Some(v) = self.ssvep_calibration_window_s
+            && !(v.is_finite() && (1.2..=60.0).contains(&v))
+        {
+            return Err((
+                key("ssvep_calibration_window_s"),
+                format!("{v} s is outside 1.2..=60 s"),
+            ));
         }
         if self.ssvep_calibration_trials_per_freq < MIN_SSVEP_CALIBRATION_TRIALS {
             return Err((

@@ -155,23 +155,23 @@ async fn ws_handler(
     headers: HeaderMap,
 ) -> Response {
     // Browsers always send Origin; tools without one (tests, scripts) are not a CSRF vector.
-    if let Some(origin) = headers.get(header::ORIGIN) {
-        if !state.origin_allowed(origin) {
-            let shown = String::from_utf8_lossy(origin.as_bytes()).into_owned();
-            // The address only in the server's debug log (privacy), never the dashboard's.
-            tracing::debug!(%peer, "origin refused");
-            state.hub.log(
-                LogLevel::Warn,
-                format!(
-                    "refused a websocket: origin {:?} is not allowed",
-                    ws::clip_client_text(&shown)
-                ),
-            );
-            let body = format!(
-                "origin {shown:?} may not open the NOIR websocket; add it to server.allowed_origins\n"
-            );
-            return (StatusCode::FORBIDDEN, body).into_response();
-        }
+    if let Some(origin) = headers.get(header::ORIGIN)
+        && !state.origin_allowed(origin)
+    {
+        let shown = String::from_utf8_lossy(origin.as_bytes()).into_owned();
+        // The address only in the server's debug log (privacy), never the dashboard's.
+        tracing::debug!(%peer, "origin refused");
+        state.hub.log(
+            LogLevel::Warn,
+            format!(
+                "refused a websocket: origin {:?} is not allowed",
+                ws::clip_client_text(&shown)
+            ),
+        );
+        let body = format!(
+            "origin {shown:?} may not open the NOIR websocket; add it to server.allowed_origins\n"
+        );
+        return (StatusCode::FORBIDDEN, body).into_response();
     }
     // A flood of connections must not starve the participant's and the experimenter's.
     let open = state.hub.active_connections();

@@ -634,11 +634,10 @@ async fn write_loop<S>(
                             return;
                         }
                     }
-                    if let Some(status) = hub.session_status() {
-                        if send(&hub, &mut sink, ServerMessage::SessionStatus { status: Box::new(status) }, who).await.is_err() {
+                    if let Some(status) = hub.session_status()
+                        && send(&hub, &mut sink, ServerMessage::SessionStatus { status: Box::new(status) }, who).await.is_err() {
                             return;
                         }
-                    }
                     continue;
                 }
                 Some(Outgoing::Joined(Role::Participant)) => continue,
@@ -969,10 +968,10 @@ mod tests {
         let (seen_tx, mut seen) = mpsc::unbounded_channel::<ServerMessage>();
         let reader = tokio::spawn(async move {
             while let Some(m) = from_server.recv().await {
-                if let Message::Text(t) = m {
-                    if let Ok(e) = decode_server(t.as_str()) {
-                        let _ = seen_tx.send(e.msg);
-                    }
+                if let Message::Text(t) = m
+                    && let Ok(e) = decode_server(t.as_str())
+                {
+                    let _ = seen_tx.send(e.msg);
                 }
             }
         });

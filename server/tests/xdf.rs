@@ -298,10 +298,10 @@ fn pyxdf_reads_every_stream_exactly() {
                 .unwrap();
             jf += k;
         }
-        if step % 50 == 0 {
-            if let Some(&(t, v)) = offsets_a.get(step / 50) {
-                w.clock_offset(eeg_a, t, v).unwrap();
-            }
+        if step % 50 == 0
+            && let Some(&(t, v)) = offsets_a.get(step / 50)
+        {
+            w.clock_offset(eeg_a, t, v).unwrap();
         }
         if step == 7 {
             w.clock_offset(eeg_b, offsets_b[0].0, offsets_b[0].1)

@@ -406,10 +406,10 @@ impl Traces {
             return;
         }
         let period_us = 1e6 / preview.sfreq_hz;
-        if let Some(next) = self.next_t_us {
-            if (preview.t_first_server_us - next) as f64 > (GAP_PERIODS - 1.0) * period_us {
-                self.n_gaps += 1;
-            }
+        if let Some(next) = self.next_t_us
+            && (preview.t_first_server_us - next) as f64 > (GAP_PERIODS - 1.0) * period_us
+        {
+            self.n_gaps += 1;
         }
         let mut n_samples = 0;
         for (channel, values) in self.samples.iter_mut().zip(&preview.samples_uv) {

@@ -20,7 +20,7 @@ use tokio::task::JoinHandle;
 use crate::config::{ResolvedTopics, RosConfig};
 use crate::error::RosError;
 use crate::link::Link;
-use crate::msgs::{Header, PoseStamped, now_stamp};
+use crate::msgs::{Header, now_stamp};
 use crate::wire::{ControllerState, GoalMessage, StatusMessage, pose_goal};
 
 /// What the background tasks and the caller share.
@@ -289,17 +289,19 @@ impl Shared {
         }
     }
 
-    /// One status message from the controller.
+    /// One status message from the controller, as JSON (ROS 1, rosbridge).
     pub(crate) fn on_status_text(&self, topic: &str, text: &str) {
-        let msg: StatusMessage = match serde_json::from_str(text) {
-            Ok(m) => m,
-            Err(e) => {
-                return self.record_error(RosError::BadMessage {
-                    topic: topic.into(),
-                    message: e.to_string(),
-                });
-            }
-        };
+        match serde_json::from_str(text) {
+            Ok(m) => self.on_status(topic, m),
+            Err(e) => self.record_error(RosError::BadMessage {
+                topic: topic.into(),
+                message: e.to_string(),
+            }),
+        }
+    }
+
+    /// One status from the controller (any wire; `_from` names where it came from).
+    pub(crate) fn on_status(&self, _from: &str, msg: StatusMessage) {
         let mut g = self.lock();
         g.statuses_received += 1;
         let skill = match &g.goal {
@@ -391,8 +393,7 @@ impl Shared {
 /// One goal for the sending task.
 #[derive(Debug)]
 struct Outgoing {
-    goal_id: String,
-    json: String,
+    goal: GoalMessage,
     pose: Option<Pose>,
 }
 
@@ -724,19 +725,19 @@ async fn send_goals(
     let mut seq: u32 = 0;
     while let Some(goal) = rx.recv().await {
         let t0 = Instant::now();
+        let Outgoing { goal, pose } = goal;
         loop {
             if !shared.is_current(&goal.goal_id) {
                 break; // interrupted (or replaced): never send it again
             }
-            if let Err(e) = link.publish_command(&topics.command, &goal.json).await {
+            if let Err(e) = link.publish_command(&topics.command, &goal).await {
                 shared.fail(&goal.goal_id, e);
                 let _ = stops.send(Some(goal.goal_id.clone()));
                 break;
             }
-            if let (Some(pose), Some(topic)) = (goal.pose, &topics.pose_goal) {
+            if let (Some(pose), Some(topic)) = (pose, &topics.pose_goal) {
                 seq = seq.wrapping_add(1);
-                let msg = PoseStamped::from_pose(&pose, &config.frame_id, seq, now_stamp());
-                if let Err(e) = link.publish_pose(topic, &msg).await {
+                if let Err(e) = link.publish_pose(topic, &pose, &config.frame_id, seq).await {
                     shared.record_error(e);
                 }
             }
@@ -858,31 +859,17 @@ impl RobotBackend for RosBackend {
                 n_waypoints: 0,
             };
         }
-        // A SkillCommand always serialises (plain data, no maps with non-string keys); were
-        // it ever to fail, the goal is given up visibly like an undeliverable one.
-        match serde_json::to_string(&msg) {
-            Ok(json) => {
-                let out = Outgoing {
-                    goal_id: goal_id.clone(),
-                    json,
-                    pose: pose_goal(command, &self.config),
-                };
-                if self.goals.send(out).is_err() {
-                    self.shared.fail(
-                        &goal_id,
-                        RosError::Closed {
-                            uri: self.link.uri().into(),
-                        },
-                    );
-                }
-            }
-            Err(e) => self.shared.fail(
+        let out = Outgoing {
+            goal: msg,
+            pose: pose_goal(command, &self.config),
+        };
+        if self.goals.send(out).is_err() {
+            self.shared.fail(
                 &goal_id,
-                RosError::BadMessage {
-                    topic: self.topics.command.clone(),
-                    message: e.to_string(),
+                RosError::Closed {
+                    uri: self.link.uri().into(),
                 },
-            ),
+            );
         }
         Ok(())
     }

@@ -17,6 +17,65 @@ pub enum Transport {
     Ros1,
     /// The rosbridge v2 JSON protocol over a WebSocket (a ROS 2 system's rosbridge_server).
     Rosbridge,
+    /// ROS 2 native over DDS: each skill a `noir_msgs/action/Skill` goal on `topics.action`,
+    /// typed messages throughout (server/ros/src/ros2/).
+    Ros2,
+}
+
+/// How ROS 2 services (an action's goal, cancel and result calls) are laid out on DDS: it
+/// depends on the robot's RMW.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ServiceMapping {
+    /// rmw_cyclonedds_cpp (the request id in a header before the payload).
+    Cyclone,
+    /// rmw_fastrtps_cpp and rmw_connextdds (the request id in the sample's inline QoS).
+    Enhanced,
+}
+
+/// ROS 2 settings (`[robot.ros.ros2]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Ros2Settings {
+    /// The DDS domain; when absent, `ROS_DOMAIN_ID` from the environment, else 0.
+    pub domain_id: Option<u16>,
+    /// The robot's RMW's service layout.
+    pub service_mapping: ServiceMapping,
+}
+
+impl Default for Ros2Settings {
+    fn default() -> Self {
+        Ros2Settings {
+            domain_id: None,
+            service_mapping: ServiceMapping::Cyclone,
+        }
+    }
+}
+
+impl Ros2Settings {
+    /// The domain this process joins: `domain_id`, else `ROS_DOMAIN_ID`, else 0. ROS 2 allows
+    /// 0..=232 (the port arithmetic of the RTPS spec runs out above).
+    pub fn domain(&self) -> Result<u16, RosError> {
+        let (d, field) = match self.domain_id {
+            Some(d) => (d, "ros2.domain_id"),
+            None => match std::env::var("ROS_DOMAIN_ID") {
+                Ok(v) if !v.trim().is_empty() => (
+                    v.trim().parse::<u16>().map_err(|_| {
+                        bad("ROS_DOMAIN_ID", format!("{v:?} is not a number 0..=232"))
+                    })?,
+                    "ROS_DOMAIN_ID",
+                ),
+                _ => (0, "ros2.domain_id"),
+            },
+        };
+        if d > 232 {
+            return Err(bad(
+                field,
+                format!("{d} is above 232, ROS 2's largest domain"),
+            ));
+        }
+        Ok(d)
+    }
 }
 
 /// The topic names, relative to `namespace` unless they start with `/`.
@@ -34,6 +93,10 @@ pub struct Topics {
     pub pose_goal: String,
     /// Robot -> NOIR, `sensor_msgs/JointState`: the joints `state()` reports. Off when empty.
     pub joint_states: String,
+    /// ROS 2: the `noir_msgs/action/Skill` action the controller serves (its goal, cancel and
+    /// result services and feedback and status topics live under `<action>/_action/`). ROS 2
+    /// uses it instead of `command`, `status` and `stop`.
+    pub action: String,
     /// NOIR -> controller, `std_msgs/Header`: the deadman heartbeat, every
     /// `heartbeat_period_s` from connect until the backend is dropped (`seq` counts, `stamp`
     /// is the send time, `frame_id` the backend run's `noir-<start time ms>`). Always on.
@@ -49,6 +112,7 @@ impl Default for Topics {
             pose_goal: String::new(),
             joint_states: "/joint_states".into(),
             heartbeat: "heartbeat".into(),
+            action: "skill".into(),
         }
     }
 }
@@ -75,8 +139,10 @@ pub struct RosConfig {
     pub master_uri: String,
     /// rosbridge: the server's WebSocket URL, e.g. `ws://127.0.0.1:9090`.
     pub rosbridge_url: String,
-    /// ROS 1: this node's name.
+    /// ROS 1 and ROS 2: this node's name.
     pub node_name: String,
+    /// ROS 2: the domain and the RMW's service layout.
+    pub ros2: Ros2Settings,
     /// Prefix of the relative topic names.
     pub namespace: String,
     /// Topic names.
@@ -113,6 +179,7 @@ impl Default for RosConfig {
             master_uri: "http://127.0.0.1:11311".into(),
             rosbridge_url: "ws://127.0.0.1:9090".into(),
             node_name: "/noir".into(),
+            ros2: Ros2Settings::default(),
             namespace: "/noir".into(),
             topics: Topics::default(),
             frame_id: "panda_link0".into(),
@@ -143,6 +210,8 @@ pub struct ResolvedTopics {
     pub joint_states: Option<String>,
     /// Heartbeat out.
     pub heartbeat: String,
+    /// ROS 2: the skill action.
+    pub action: String,
 }
 
 fn bad(field: &str, reason: impl Into<String>) -> RosError {
@@ -213,6 +282,10 @@ impl RosConfig {
                     ));
                 }
             }
+            Transport::Ros2 => {
+                check_name("node_name", &self.node_name)?;
+                self.ros2.domain()?;
+            }
         }
         if !self.namespace.starts_with('/') {
             return Err(bad(
@@ -227,6 +300,7 @@ impl RosConfig {
         check_name("topics.status", &self.topics.status)?;
         check_name("topics.stop", &self.topics.stop)?;
         check_name("topics.heartbeat", &self.topics.heartbeat)?;
+        check_name("topics.action", &self.topics.action)?;
         if !self.topics.pose_goal.is_empty() {
             check_name("topics.pose_goal", &self.topics.pose_goal)?;
         }
@@ -238,6 +312,7 @@ impl RosConfig {
             status: resolve(&self.namespace, &self.topics.status),
             stop: resolve(&self.namespace, &self.topics.stop),
             heartbeat: resolve(&self.namespace, &self.topics.heartbeat),
+            action: resolve(&self.namespace, &self.topics.action),
             pose_goal: (!self.topics.pose_goal.is_empty())
                 .then(|| resolve(&self.namespace, &self.topics.pose_goal)),
             joint_states: (!self.topics.joint_states.is_empty())
@@ -248,6 +323,7 @@ impl RosConfig {
             ("topics.status", &t.status),
             ("topics.stop", &t.stop),
             ("topics.heartbeat", &t.heartbeat),
+            ("topics.action", &t.action),
         ];
         if let Some(p) = &t.pose_goal {
             names.push(("topics.pose_goal", p));

@@ -417,10 +417,10 @@ impl Robot<'_> {
                 reason: "the robot went idle".into(),
             }),
         };
-        if let Some(state) = ended {
-            if let Some((id, _)) = self.current.take() {
-                self.report(&id, state);
-            }
+        if let Some(state) = ended
+            && let Some((id, _)) = self.current.take()
+        {
+            self.report(&id, state);
         }
         self.next_step_at = Instant::now() + pacing.sleep;
     }

@@ -1,6 +1,9 @@
 //! NOIR's ROS backend: the primitive skills of `noir-robot` sent to a lab's Franka or Tiago
-//! controllers. Two wires: ROS 1 native through roslibrust (XML-RPC master, TCPROS), and the
-//! rosbridge v2 JSON protocol over a WebSocket for ROS 2 systems.
+//! controllers. Three wires: ROS 2 native over DDS (ros2-client; each skill a
+//! `noir_msgs/action/Skill` goal, typed messages: [`ros2`]), ROS 1 native through roslibrust
+//! (XML-RPC master, TCPROS), and the rosbridge v2 JSON protocol over a WebSocket.
+//!
+//! ROS 1 and rosbridge use this topic contract (ROS 2: the action instead of the first three):
 //!
 //! Standard message types only. Per robot namespace (default `/noir`):
 //! - `skill/command` (`std_msgs/String`, out): a [`wire::GoalMessage`] as JSON;
@@ -25,11 +28,14 @@ pub mod controller;
 pub mod error;
 mod link;
 pub mod msgs;
+pub mod ros2;
 pub mod roscore;
 pub mod wire;
 
 pub use backend::{LinkStats, RosBackend};
-pub use config::{NamedPose, ResolvedTopics, RosConfig, Topics, Transport};
+pub use config::{
+    NamedPose, ResolvedTopics, Ros2Settings, RosConfig, ServiceMapping, Topics, Transport,
+};
 pub use error::RosError;
 
 #[cfg(test)]

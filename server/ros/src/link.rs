@@ -1,5 +1,5 @@
-//! The two wires: ROS 1 native through roslibrust, and rosbridge v2 JSON over a WebSocket.
-//! Both publish goals, stops, heartbeats and pose goals and feed every status message to
+//! The three wires: ROS 1 native through roslibrust, rosbridge v2 JSON over a WebSocket, and
+//! ROS 2 native over DDS (crate::ros2). Each publishes goals, stops, heartbeats and pose goals and feed every status message to
 //! [`Shared`].
 
 use std::sync::Arc;
@@ -16,7 +16,10 @@ use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 use crate::backend::Shared;
 use crate::config::{ResolvedTopics, RosConfig, Transport};
 use crate::error::RosError;
-use crate::msgs::{Header, JointStateMsg, PoseStamped, StdEmpty, StdString};
+use crate::msgs::{Header, JointStateMsg, PoseStamped, StdEmpty, StdString, now_stamp};
+use crate::ros2::link::Ros2Link;
+use crate::wire::GoalMessage;
+use noir_robot::Pose;
 
 /// ROS 1 publishers queue this many messages per subscriber connection.
 const ROS1_QUEUE: usize = 8;
@@ -34,6 +37,8 @@ type WsSink = futures_util::stream::SplitSink<WebSocketStream<MaybeTlsStream<Tcp
 pub(crate) enum Link {
     Ros1(Ros1Link),
     Bridge(BridgeLink),
+    // Boxed: its DDS entities make it several times the others' size.
+    Ros2(Box<Ros2Link>),
 }
 
 impl std::fmt::Debug for Link {
@@ -41,6 +46,7 @@ impl std::fmt::Debug for Link {
         match self {
             Link::Ros1(l) => write!(f, "Link::Ros1({})", l.master_uri),
             Link::Bridge(l) => write!(f, "Link::Rosbridge({})", l.url),
+            Link::Ros2(l) => write!(f, "Link::{l:?}"),
         }
     }
 }
@@ -73,6 +79,8 @@ impl Drop for Link {
                 }
             }
             Link::Bridge(l) => l.reader.abort(),
+            // Its own drop ends its tasks.
+            Link::Ros2(_) => {}
         }
     }
 }
@@ -95,6 +103,9 @@ impl Link {
         match config.transport {
             Transport::Ros1 => Self::connect_ros1(config, topics, shared, timeout).await,
             Transport::Rosbridge => Self::connect_bridge(config, topics, shared, timeout).await,
+            Transport::Ros2 => Ok(Link::Ros2(Box::new(
+                Ros2Link::connect(config, topics, shared).await?,
+            ))),
         }
     }
 
@@ -245,6 +256,7 @@ impl Link {
         match self {
             Link::Ros1(l) => &l.master_uri,
             Link::Bridge(l) => &l.url,
+            Link::Ros2(l) => l.uri(),
         }
     }
 
@@ -262,16 +274,28 @@ impl Link {
             .map_err(|e| topic_err(topic, e))
     }
 
-    pub(crate) async fn publish_command(&self, topic: &str, json: &str) -> Result<(), RosError> {
+    /// One goal: JSON in `std_msgs/String` on ROS 1 and rosbridge, an action goal on ROS 2.
+    pub(crate) async fn publish_command(
+        &self,
+        topic: &str,
+        goal: &GoalMessage,
+    ) -> Result<(), RosError> {
+        let json = || {
+            serde_json::to_string(goal).map_err(|e| RosError::BadMessage {
+                topic: topic.into(),
+                message: e.to_string(),
+            })
+        };
         match self {
             Link::Ros1(l) => l
                 .command
-                .publish(&StdString { data: json.into() })
+                .publish(&StdString { data: json()? })
                 .await
                 .map_err(|e| topic_err(topic, e)),
             Link::Bridge(l) => {
-                Self::bridge_publish(l, topic, serde_json::json!({ "data": json })).await
+                Self::bridge_publish(l, topic, serde_json::json!({ "data": json()? })).await
             }
+            Link::Ros2(l) => l.send_goal(goal),
         }
     }
 
@@ -285,6 +309,7 @@ impl Link {
                 .await
                 .map_err(|e| topic_err(topic, e)),
             Link::Bridge(l) => Self::bridge_publish(l, topic, serde_json::json!({})).await,
+            Link::Ros2(l) => l.send_stop(),
         }
     }
 
@@ -302,20 +327,25 @@ impl Link {
                 .await
                 .map_err(|e| topic_err(topic, e)),
             Link::Bridge(l) => Self::bridge_publish(l, topic, msg.to_ros2_json()).await,
+            Link::Ros2(l) => l.publish_heartbeat(topic, msg),
         }
     }
 
     pub(crate) async fn publish_pose(
         &self,
         topic: &str,
-        msg: &PoseStamped,
+        pose: &Pose,
+        frame_id: &str,
+        seq: u32,
     ) -> Result<(), RosError> {
+        let msg = || PoseStamped::from_pose(pose, frame_id, seq, now_stamp());
         match self {
             Link::Ros1(l) => match &l.pose {
-                Some(p) => p.publish(msg).await.map_err(|e| topic_err(topic, e)),
+                Some(p) => p.publish(&msg()).await.map_err(|e| topic_err(topic, e)),
                 None => Ok(()),
             },
-            Link::Bridge(l) => Self::bridge_publish(l, topic, msg.to_ros2_json()).await,
+            Link::Bridge(l) => Self::bridge_publish(l, topic, msg().to_ros2_json()).await,
+            Link::Ros2(l) => l.publish_pose(topic, pose),
         }
     }
 }

@@ -142,11 +142,11 @@ pub fn record(
         }
         summary.samples += chunk.t_us.len() as u64;
     }
-    if let Some(first) = first_us {
-        if summary.samples > 1 && last_us > first {
-            summary.measured_hz =
-                Some((summary.samples - 1) as f64 / ((last_us - first) as f64 / 1e6));
-        }
+    if let Some(first) = first_us
+        && summary.samples > 1
+        && last_us > first
+    {
+        summary.measured_hz = Some((summary.samples - 1) as f64 / ((last_us - first) as f64 / 1e6));
     }
     xdf.finish()?;
     Ok(summary)

@@ -205,15 +205,15 @@ impl Tape {
         };
         self.fade_left = self.fade_left.saturating_sub(1);
         let mut weight = 0.0;
-        if let Some(old) = self.old.take() {
-            if w_old > 0.0 {
-                self.add(old, w_old, out);
-                weight += w_old;
-                self.old = (old.pos + 1 < self.n_samples).then_some(Play {
-                    pos: old.pos + 1,
-                    ..old
-                });
-            }
+        if let Some(old) = self.old.take()
+            && w_old > 0.0
+        {
+            self.add(old, w_old, out);
+            weight += w_old;
+            self.old = (old.pos + 1 < self.n_samples).then_some(Play {
+                pos: old.pos + 1,
+                ..old
+            });
         }
         let mut marker = None;
         if let Some(play) = self.now {

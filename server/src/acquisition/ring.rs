@@ -190,11 +190,11 @@ impl StreamRing {
 
     fn mark_gap(&mut self, start_us: i64, end_us: i64) {
         // Merge with the newest gap when they touch, so a long outage is one interval.
-        if let Some(last) = self.gaps.back_mut() {
-            if start_us <= last.1 {
-                last.1 = last.1.max(end_us);
-                return;
-            }
+        if let Some(last) = self.gaps.back_mut()
+            && start_us <= last.1
+        {
+            last.1 = last.1.max(end_us);
+            return;
         }
         self.gaps.push_back((start_us, end_us));
     }

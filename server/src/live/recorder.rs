@@ -558,18 +558,18 @@ impl Writer {
     }
 
     fn handle(&mut self, record: Record) {
-        if let (Some(out), Record::Marker { stream, t_us, json }) = (&mut self.outlet, &record) {
-            if stream == EVENTS_STREAM {
-                let t_lsl_s = out.clock.to_other_s(*t_us);
-                if let Err(e) = out.outlet.push(json, t_lsl_s) {
-                    if !self.outlet_failed {
-                        self.outlet_failed = true;
-                        self.log(
-                            LogLevel::Warn,
-                            format!("LSL marker outlet {EVENTS_STREAM}: {e} (further failures not logged)"),
-                        );
-                    }
-                }
+        if let (Some(out), Record::Marker { stream, t_us, json }) = (&mut self.outlet, &record)
+            && stream == EVENTS_STREAM
+        {
+            let t_lsl_s = out.clock.to_other_s(*t_us);
+            if let Err(e) = out.outlet.push(json, t_lsl_s)
+                && !self.outlet_failed
+            {
+                self.outlet_failed = true;
+                self.log(
+                    LogLevel::Warn,
+                    format!("LSL marker outlet {EVENTS_STREAM}: {e} (further failures not logged)"),
+                );
             }
         }
         let Some(file) = &mut self.xdf else { return };
@@ -614,11 +614,11 @@ impl Writer {
                 );
             }
         }
-        if let Some(out) = &mut self.outlet {
-            if self.outlet_measured.elapsed() >= OUTLET_CLOCK_EVERY {
-                out.clock.measure();
-                self.outlet_measured = Instant::now();
-            }
+        if let Some(out) = &mut self.outlet
+            && self.outlet_measured.elapsed() >= OUTLET_CLOCK_EVERY
+        {
+            out.clock.measure();
+            self.outlet_measured = Instant::now();
         }
         let eeg_dropped = self.eeg_dropped.load(Ordering::Relaxed);
         if eeg_dropped > self.eeg_dropped_reported {

@@ -106,14 +106,14 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
     if let Some(s) = &opts.session {
         check_label("session", s, "")?;
     }
-    if let Some(r) = &opts.run {
-        if r.is_empty() || !r.bytes().all(|b| b.is_ascii_digit()) {
-            return Err(BidsError::Label {
-                entity: "run",
-                value: r.clone(),
-                extra: " (a run is a number)",
-            });
-        }
+    if let Some(r) = &opts.run
+        && (r.is_empty() || !r.bytes().all(|b| b.is_ascii_digit()))
+    {
+        return Err(BidsError::Label {
+            entity: "run",
+            value: r.clone(),
+            extra: " (a run is a number)",
+        });
     }
     let file = xdf::read_xdf(xdf_path)?;
     let eeg = file

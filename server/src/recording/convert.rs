@@ -51,10 +51,10 @@ pub fn kolodziej(dir: &Path) -> Result<Vec<Converted>, RecordingError> {
             .and_then(|n| n.strip_prefix("Subject_"))
             .and_then(|n| n.split('_').next())
             .and_then(|k| k.parse::<u32>().ok());
-        if let Some(k) = subject {
-            if !subjects.contains(&k) {
-                subjects.push(k);
-            }
+        if let Some(k) = subject
+            && !subjects.contains(&k)
+        {
+            subjects.push(k);
         }
     }
     subjects.sort_unstable();

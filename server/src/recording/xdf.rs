@@ -580,11 +580,11 @@ impl XdfWriter {
         for (stream, n) in self.streams.iter_mut().zip(taken) {
             stream.written_count += n;
         }
-        if let Some(every) = self.options.sync_interval {
-            if now.duration_since(self.last_sync) >= every {
-                self.sync()?;
-                self.last_sync = now;
-            }
+        if let Some(every) = self.options.sync_interval
+            && now.duration_since(self.last_sync) >= every
+        {
+            self.sync()?;
+            self.last_sync = now;
         }
         Ok(())
     }

@@ -49,17 +49,15 @@ proptest! {
             notch_q: 30.0,
         };
         // Sometimes the window has the wrong length for the plan.
-        if let Ok(plan) = CcaPlan::new(config.clone(), n_samples + extra) {
-            if let Ok(rho) = plan.correlations(&x, n_channels) {
+        if let Ok(plan) = CcaPlan::new(config.clone(), n_samples + extra)
+            && let Ok(rho) = plan.correlations(&x, n_channels) {
                 prop_assert_eq!(rho.len(), freqs.len());
                 prop_assert!(rho.iter().all(|r| (0.0..=1.0).contains(r)), "{:?}", rho);
             }
-        }
-        if let Ok(plan) = FbccaPlan::new(FbccaConfig::chen2015(config), n_samples) {
-            if let Ok(scores) = plan.scores(&x, n_channels) {
+        if let Ok(plan) = FbccaPlan::new(FbccaConfig::chen2015(config), n_samples)
+            && let Ok(scores) = plan.scores(&x, n_channels) {
                 prop_assert!(scores.iter().all(|s| s.is_finite()));
             }
-        }
     }
 
     #[test]
@@ -80,21 +78,19 @@ proptest! {
         };
         let mut data: Vec<Vec<f64>> =
             labels.iter().map(|_| (0..n_channels * n_samples).map(|_| next()).collect()).collect();
-        if let Some((t, i, v)) = poison {
-            if let Some(trial) = data.get_mut(t) {
+        if let Some((t, i, v)) = poison
+            && let Some(trial) = data.get_mut(t) {
                 let len = trial.len();
                 if len > 0 {
                     trial[i % len] = v;
                 }
             }
-        }
         let trials: Vec<&[f64]> = data.iter().map(Vec::as_slice).collect();
         let config = TrcaConfig { sfreq_hz: 128.0, line_hz: Some(50.0), notch_q: 30.0 };
-        if let Ok(model) = FittedTrca::fit(config, &trials, &labels, n_channels, n_samples) {
-            if let Some(t) = trials.first() {
+        if let Ok(model) = FittedTrca::fit(config, &trials, &labels, n_channels, n_samples)
+            && let Some(t) = trials.first() {
                 let _ = model.scores(t, true);
             }
-        }
         if let Ok(model) = FittedMi::fit(&MiConfig::new(method, 128.0), &trials, &labels, n_channels) {
             let p = model.predict_proba(trials[0]).unwrap();
             prop_assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-9);

@@ -26,6 +26,55 @@ pub fn skip(test: &str, missing: &str) {
     record(test, &missing);
 }
 
+/// Set (to `1`) in a test process that [`in_private_network`] started inside its namespace.
+pub const NETNS_ENV: &str = "TESTKIT_NETNS";
+
+/// Multicast discovery (DDS) must never leave this machine: a test that needs it runs inside a
+/// private network namespace of its own, with only `lo` (up, multicast on, 224.0.0.0/4 routed
+/// to it). Call at the top of the test with its name: outside the namespace this re-runs the
+/// one test there (`unshare -n`, needs root or user namespaces) and panics if it failed; it
+/// returns true only inside, where the test's body then runs. A machine where `unshare` cannot
+/// make the namespace is a [`skip`] (a failure under CI).
+#[track_caller]
+pub fn in_private_network(test: &str) -> bool {
+    if std::env::var_os(NETNS_ENV).is_some() {
+        return true;
+    }
+    let exe = match std::env::current_exe() {
+        Ok(e) => e,
+        Err(e) => {
+            skip(test, &format!("the test binary's path is unknown: {e}"));
+            return false;
+        }
+    };
+    // Probe first, so a machine without the rights is a skip and not a failed test.
+    let probe = std::process::Command::new("unshare")
+        .args(["-n", "true"])
+        .status();
+    if !probe.is_ok_and(|s| s.success()) {
+        skip(
+            test,
+            "`unshare -n` cannot make a network namespace here (needs root, or user namespaces, and util-linux)",
+        );
+        return false;
+    }
+    let script = "ip link set lo up multicast on && ip route add 224.0.0.0/4 dev lo && exec \"$@\"";
+    let status = std::process::Command::new("unshare")
+        .args(["-n", "sh", "-c", script, "sh"])
+        .arg(&exe)
+        .args([test, "--exact", "--nocapture", "--test-threads=1"])
+        .env(NETNS_ENV, "1")
+        .status();
+    match status {
+        Ok(s) => assert!(
+            s.success(),
+            "{test} failed inside its network namespace ({s})"
+        ),
+        Err(e) => panic!("{test}: cannot run unshare: {e}"),
+    }
+    false
+}
+
 fn record(test: &str, missing: &str) {
     eprintln!("SKIPPED: {test}: {missing}");
     if let Some(path) = std::env::var_os(SKIP_LOG_ENV) {

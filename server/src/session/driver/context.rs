@@ -26,11 +26,11 @@ impl std::fmt::Debug for SessionContext {
 
 impl SessionContext {
     pub(super) fn journal(&self, entry: &crate::session::journal::Entry) {
-        if let Some(path) = &self.journal {
-            if let Err(e) = crate::session::journal::append(path, entry) {
-                self.hub
-                    .log(LogLevel::Warn, format!("session journal: {e}"));
-            }
+        if let Some(path) = &self.journal
+            && let Err(e) = crate::session::journal::append(path, entry)
+        {
+            self.hub
+                .log(LogLevel::Warn, format!("session journal: {e}"));
         }
     }
 

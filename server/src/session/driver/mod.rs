@@ -287,6 +287,10 @@ impl Runner {
         let wire = match ros.transport {
             Transport::Ros1 => format!("ROS 1 at {}", ros.master_uri),
             Transport::Rosbridge => format!("rosbridge at {}", ros.rosbridge_url),
+            Transport::Ros2 => match ros.ros2.domain() {
+                Ok(d) => format!("ROS 2 (DDS domain {d}, action {})", backend.topics().action),
+                Err(e) => format!("ROS 2 ({e})"),
+            },
         };
         self.ctx.log.robot = format!(
             "{:?} over {wire} (namespace {}), the simulator as its twin",

@@ -67,10 +67,10 @@ impl Runner {
             }
             None => intended,
         };
-        if let Some(k) = look_at {
-            if let Some(&scene_index) = indices.get(k) {
-                self.set_intent(participant::looking_at(scene_index));
-            }
+        if let Some(k) = look_at
+            && let Some(&scene_index) = indices.get(k)
+        {
+            self.set_intent(participant::looking_at(scene_index));
         }
         let start_us = self.ctx.now();
         let plan: Vec<String> = objects

@@ -1,0 +1,8 @@
+//! ROS 2 native, without a ROS 2 install: DDS through ros2-client (pure Rust, RustDDS).
+//! [`msgs`] has the message layouts; the backend's link speaks the controller's
+//! `noir_msgs/action/Skill` action (server/ros/interfaces/noir_msgs).
+
+pub(crate) mod link;
+pub mod msgs;
+
+pub use link::ros2_name;
