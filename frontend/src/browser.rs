@@ -38,10 +38,10 @@ pub fn cross_origin_isolated() -> bool {
 
 /// Set `document.body.dataset[key] = value` (the hooks the e2e tests read).
 pub fn set_body_data(key: &str, value: &str) {
-    if let Some(body) = body() {
-        if body.dataset().set(key, value).is_err() {
-            warn(&format!("could not set body data-{key}"));
-        }
+    if let Some(body) = body()
+        && body.dataset().set(key, value).is_err()
+    {
+        warn(&format!("could not set body data-{key}"));
     }
 }
 

@@ -864,17 +864,17 @@ fn listen_for_input(stage: &Rc<Stage>) {
                 t_client_us,
             });
             let presenter = stage.presenter.borrow();
-            if let (true, Some(screen_seq)) = (hidden, presenter.seq()) {
-                if is_stimulus(presenter.screen()) {
-                    stage.client.report(Report::TrialInvalidated {
-                        screen_seq,
-                        reason: format!(
-                            "page hidden during {}: the participant did not see it",
-                            presenter.screen().kind()
-                        ),
-                        t_client_us,
-                    });
-                }
+            if let (true, Some(screen_seq)) = (hidden, presenter.seq())
+                && is_stimulus(presenter.screen())
+            {
+                stage.client.report(Report::TrialInvalidated {
+                    screen_seq,
+                    reason: format!(
+                        "page hidden during {}: the participant did not see it",
+                        presenter.screen().kind()
+                    ),
+                    t_client_us,
+                });
             }
         });
     }
