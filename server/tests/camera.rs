@@ -1,6 +1,7 @@
 //! The simulator camera on this machine's Vulkan adapter (lavapipe without a GPU): objects land
 //! where the view puts them, nearer objects hide farther ones in the image and in the masks,
-//! colours are shaded, frames are deterministic, and a frame becomes a participant-page scene.
+//! colours are shaded, frames are deterministic, a frame becomes a participant-page scene, and its
+//! depth image, intrinsics and extrinsics put a pixel on the surface it shows.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
@@ -141,4 +142,50 @@ fn frames_are_deterministic_and_become_a_page_scene() {
     bad.items[2].rotation_xyzw = [0.0; 4];
     let err = cam.render(&bad).unwrap_err().to_string();
     assert!(err.contains("item 2"), "{err}");
+}
+
+/// The depth image is metric and exact, and the view's intrinsics and extrinsics are those of
+/// the image: back-projecting a pixel's depth lands on the surface the id buffer says is there.
+#[test]
+fn depth_with_intrinsics_and_extrinsics_gives_the_surface() {
+    use noir_server::perception::geometry::{Intrinsics, pixel_to_base};
+    let Some(mut cam) = camera() else { return };
+    let scene = scene();
+    let frame = cam.render(&scene).unwrap();
+    let k: Intrinsics = scene.view.intrinsics(W, H);
+    let camera_to_world = scene.view.camera_to_world().unwrap();
+    let (w, h) = (W as usize, H as usize);
+    assert!(frame.depth_m[0].is_nan(), "the background has no depth");
+    // The red box's top is at z = 0.34 m: every pixel of it whose back-projection is that high.
+    let mut n_top = 0;
+    for (i, (&id, &z)) in frame.ids.iter().zip(&frame.depth_m).enumerate() {
+        if id != 1 {
+            continue;
+        }
+        assert!(z.is_finite() && z > 0.0);
+        let p = camera_to_world * k.deproject((i % w) as f64, (i / w) as f64, f64::from(z));
+        let on_box = (p.x - 0.45).abs() <= 0.0401 && (p.y + 0.15).abs() <= 0.0401;
+        assert!(
+            on_box && p.z > 0.219 && p.z < 0.3401,
+            "{p} is not on the box"
+        );
+        if (p.z - 0.34).abs() < 0.002 {
+            n_top += 1;
+        }
+    }
+    eprintln!("red box top (within 2 mm of z = 0.34 m): {n_top} px");
+    assert!(n_top > 100);
+    // The intrinsics project as the view does (pixel centres at integers).
+    let world = nalgebra::Point3::new(0.45, 0.15, 0.34);
+    let [fx, fy] = scene
+        .view
+        .project(W as f32 / H as f32, [world.x, world.y, world.z])
+        .unwrap();
+    let [u, v] = k.project(&(camera_to_world.inverse() * world)).unwrap();
+    assert!((u - (fx * W as f64 - 0.5)).abs() < 0.01, "{u} vs {fx}");
+    assert!((v - (fy * H as f64 - 0.5)).abs() < 0.01, "{v} vs {fy}");
+    // The can's top centre, through the depth image.
+    let p = pixel_to_base(u, v, &frame.depth_m, w, h, &k, &camera_to_world, 2).unwrap();
+    eprintln!("can top centre from depth: {p}");
+    assert!((p - world).norm() < 0.002, "{p} vs {world}");
 }

@@ -1,5 +1,7 @@
-// The simulator camera: Lambert-shaded primitives, and in a second target the object id of the
-// nearest surface per pixel (the ground-truth mask).
+// The simulator camera: Lambert-shaded primitives, in a second target the object id of the
+// nearest surface per pixel (the ground-truth mask), and in a third its metric depth along the
+// optical axis (what an RGB-D camera's depth image holds; computed from the world position, so it
+// is linear and exact, not the non-linear depth buffer).
 
 struct Globals {
     view_proj: mat4x4<f32>,
@@ -7,6 +9,10 @@ struct Globals {
     light_dir: vec4<f32>,
     // x: ambient fraction.
     ambient: vec4<f32>,
+    // The camera's centre (world, m), w unused.
+    eye: vec4<f32>,
+    // The unit optical axis (world), w unused.
+    forward: vec4<f32>,
 };
 
 struct Item {
@@ -23,12 +29,15 @@ struct Item {
 struct VsOut {
     @builtin(position) pos: vec4<f32>,
     @location(0) normal: vec3<f32>,
+    @location(1) world: vec3<f32>,
 };
 
 @vertex
 fn vs_main(@location(0) position: vec3<f32>, @location(1) normal: vec3<f32>) -> VsOut {
     var out: VsOut;
-    out.pos = g.view_proj * item.model * vec4<f32>(position, 1.0);
+    let world = item.model * vec4<f32>(position, 1.0);
+    out.pos = g.view_proj * world;
+    out.world = world.xyz;
     out.normal = (item.normal * vec4<f32>(normal, 0.0)).xyz;
     return out;
 }
@@ -36,6 +45,7 @@ fn vs_main(@location(0) position: vec3<f32>, @location(1) normal: vec3<f32>) -> 
 struct FsOut {
     @location(0) color: vec4<f32>,
     @location(1) id: u32,
+    @location(2) depth_m: f32,
 };
 
 @fragment
@@ -46,5 +56,6 @@ fn fs_main(in: VsOut) -> FsOut {
     var out: FsOut;
     out.color = vec4<f32>(item.color.rgb * (a + (1.0 - a) * lambert), 1.0);
     out.id = item.id.x;
+    out.depth_m = dot(in.world - g.eye.xyz, g.forward.xyz);
     return out;
 }

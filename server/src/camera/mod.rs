@@ -1,5 +1,8 @@
 //! The simulator's camera: renders the workspace from a fixed viewpoint into an RGB image and,
-//! in the same pass, a per-pixel object id (the ground-truth mask of every object).
+//! in the same pass, a per-pixel object id (the ground-truth mask of every object) and a metric
+//! depth image (what an RGB-D camera gives). [`View::intrinsics`] and [`View::camera_to_world`]
+//! are its CameraInfo and extrinsics, so a consumer of a frame can do what a ROS camera consumer
+//! does (`crate::perception::tabletop` does).
 //!
 //! Native wgpu (Vulkan). A machine without a GPU uses a software adapter: Mesa's lavapipe, which
 //! `scripts/setup` installs. The scene is a list of shaded items (a unit primitive or a
@@ -12,9 +15,13 @@ pub mod robot_view;
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use nalgebra::{Matrix4, Point3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion,
+    Vector3,
+};
 use thiserror::Error;
 
+use crate::perception::geometry::Intrinsics;
 use crate::stimulus::scene::{RawObject, RawScene};
 use mesh::{TriMesh, VERTEX_FLOATS};
 
@@ -101,7 +108,7 @@ pub struct CameraScene {
 }
 
 /// A rendered frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct CameraFrame {
     pub width_px: u32,
     pub height_px: u32,
@@ -109,6 +116,26 @@ pub struct CameraFrame {
     pub rgb: Vec<u8>,
     /// `width_px * height_px` mask ids, row-major (0: background).
     pub ids: Vec<u32>,
+    /// `width_px * height_px` depths, row-major, m: the distance of the nearest surface along the
+    /// optical axis (z in the camera's optical frame, as in a ROS `32FC1` depth image), exact.
+    /// NaN where nothing was drawn (the background, or beyond the view's far plane).
+    pub depth_m: Vec<f32>,
+}
+
+impl PartialEq for CameraFrame {
+    // Bit for bit: a missing depth (NaN) equals itself, so one scene rendered twice is equal.
+    fn eq(&self, other: &Self) -> bool {
+        self.width_px == other.width_px
+            && self.height_px == other.height_px
+            && self.rgb == other.rgb
+            && self.ids == other.ids
+            && self.depth_m.len() == other.depth_m.len()
+            && self
+                .depth_m
+                .iter()
+                .zip(&other.depth_m)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
 }
 
 impl CameraFrame {
@@ -178,6 +205,7 @@ pub struct Camera {
     items_group: wgpu::BindGroup,
     color: wgpu::Texture,
     ids: wgpu::Texture,
+    depth_m: wgpu::Texture,
     depth: wgpu::Texture,
     readback: wgpu::Buffer,
     meshes: HashMap<String, GpuMesh>,
@@ -185,7 +213,10 @@ pub struct Camera {
 
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const ID_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
+const DEPTH_M_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+/// Colour targets read back: RGB, ids, depth in metres.
+const N_PLANES: u64 = 3;
 
 impl Camera {
     /// Open a Vulkan adapter (a software one is fine) and prepare `width_px` × `height_px`.
@@ -282,6 +313,11 @@ impl Camera {
                         blend: None,
                         write_mask: wgpu::ColorWrites::ALL,
                     }),
+                    Some(wgpu::ColorTargetState {
+                        format: DEPTH_M_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
                 ],
             }),
             multiview_mask: None,
@@ -337,11 +373,12 @@ impl Camera {
         };
         let color = target(COLOR_FORMAT, "camera colour");
         let ids = target(ID_FORMAT, "camera ids");
+        let depth_m = target(DEPTH_M_FORMAT, "camera depth m");
         let depth = target(DEPTH_FORMAT, "camera depth");
-        // Both targets are 4 bytes per pixel; rows padded to wgpu's 256-byte copy alignment.
+        // Every target is 4 bytes per pixel; rows padded to wgpu's 256-byte copy alignment.
         let readback = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("camera readback"),
-            size: 2 * padded_row_bytes(width_px) * u64::from(height_px),
+            size: N_PLANES * padded_row_bytes(width_px) * u64::from(height_px),
             usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
             mapped_at_creation: false,
         });
@@ -359,6 +396,7 @@ impl Camera {
             items_group,
             color,
             ids,
+            depth_m,
             depth,
             readback,
             meshes: HashMap::new(),
@@ -394,6 +432,7 @@ impl Camera {
         }
         let color_view = self.color.create_view(&Default::default());
         let ids_view = self.ids.create_view(&Default::default());
+        let depth_m_view = self.depth_m.create_view(&Default::default());
         let depth_view = self.depth.create_view(&Default::default());
         let mut encoder = self
             .device
@@ -416,6 +455,17 @@ impl Camera {
                     }),
                     Some(wgpu::RenderPassColorAttachment {
                         view: &ids_view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    }),
+                    // Cleared to 0 (no surface: nothing drawn is in front of the near plane);
+                    // read back as NaN.
+                    Some(wgpu::RenderPassColorAttachment {
+                        view: &depth_m_view,
                         depth_slice: None,
                         resolve_target: None,
                         ops: wgpu::Operations {
@@ -448,7 +498,11 @@ impl Camera {
         }
         let row = padded_row_bytes(self.width_px);
         let plane = row * u64::from(self.height_px);
-        for (texture, offset) in [(&self.color, 0), (&self.ids, plane)] {
+        for (texture, offset) in [
+            (&self.color, 0),
+            (&self.ids, plane),
+            (&self.depth_m, 2 * plane),
+        ] {
             encoder.copy_texture_to_buffer(
                 texture.as_image_copy(),
                 wgpu::TexelCopyBufferInfo {
@@ -491,6 +545,7 @@ impl Camera {
         let (w, h) = (self.width_px as usize, self.height_px as usize);
         let mut rgb = Vec::with_capacity(w * h * 3);
         let mut ids = Vec::with_capacity(w * h);
+        let mut depth_m = Vec::with_capacity(w * h);
         {
             let data = slice
                 .get_mapped_range()
@@ -506,6 +561,11 @@ impl Camera {
                 for px in data[start..start + 4 * w].chunks_exact(4) {
                     ids.push(u32::from_le_bytes([px[0], px[1], px[2], px[3]]));
                 }
+                let start = 2 * plane as usize + y * row as usize;
+                for px in data[start..start + 4 * w].chunks_exact(4) {
+                    let z = f32::from_le_bytes([px[0], px[1], px[2], px[3]]);
+                    depth_m.push(if z > 0.0 { z } else { f32::NAN });
+                }
             }
         }
         self.readback.unmap();
@@ -514,6 +574,7 @@ impl Camera {
             height_px: self.height_px,
             rgb,
             ids,
+            depth_m,
         })
     }
 
@@ -569,10 +630,40 @@ fn padded_row_bytes(width_px: u32) -> u64 {
     (u64::from(width_px) * 4).div_ceil(align) * align
 }
 
-const GLOBALS_BYTES: usize = 96;
+const GLOBALS_BYTES: usize = 128;
 const ITEM_BYTES: usize = 160;
 
 impl View {
+    /// The pinhole intrinsics of an image `width_px` × `height_px` from this view (what a
+    /// `sensor_msgs/CameraInfo` K holds): square pixels, the principal point at the image centre,
+    /// pixel centres at integer coordinates as in OpenCV and ROS.
+    pub fn intrinsics(&self, width_px: u32, height_px: u32) -> Intrinsics {
+        let f_px = f64::from(height_px) / 2.0 / (f64::from(self.fov_y_rad) / 2.0).tan();
+        Intrinsics {
+            fx_px: f_px,
+            fy_px: f_px,
+            cx_px: (f64::from(width_px) - 1.0) / 2.0,
+            cy_px: (f64::from(height_px) - 1.0) / 2.0,
+        }
+    }
+
+    /// The camera's optical frame (x right, y down, z along the view: ROS's `*_optical_frame`)
+    /// in the world frame: maps a point in the optical frame to the world. The Franka's base is
+    /// the world's origin, so for it this is camera-to-base. `None` when the view has no
+    /// direction (eye at the target, or `up` along the view).
+    pub fn camera_to_world(&self) -> Option<Isometry3<f64>> {
+        let f = |v: [f32; 3]| Vector3::from(v.map(f64::from));
+        let (eye, target, up) = (f(self.eye_m), f(self.target_m), f(self.up));
+        let z = (target - eye).try_normalize(1e-12)?;
+        let x = z.cross(&up).try_normalize(1e-12)?;
+        let y = z.cross(&x);
+        let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+        Some(Isometry3::from_parts(
+            Translation3::from(eye),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        ))
+    }
+
     /// Where world point `p_m` appears in the image, as fractions of its width and height from
     /// the top-left corner; `None` behind the camera.
     pub fn project(&self, aspect: f32, p_m: [f64; 3]) -> Option<[f64; 2]> {
@@ -640,6 +731,10 @@ fn globals_bytes(scene: &CameraScene, aspect: f32) -> [u8; GLOBALS_BYTES] {
     };
     v[16..19].copy_from_slice(l.as_slice());
     v[20] = scene.ambient.clamp(0.0, 1.0);
+    v[24..27].copy_from_slice(&scene.view.eye_m);
+    let forward = Vector3::from(scene.view.target_m) - Vector3::from(scene.view.eye_m);
+    let forward = forward.try_normalize(1e-12).unwrap_or(Vector3::z());
+    v[28..31].copy_from_slice(forward.as_slice());
     let mut bytes = [0u8; GLOBALS_BYTES];
     for (chunk, x) in bytes.chunks_exact_mut(4).zip(v) {
         chunk.copy_from_slice(&x.to_le_bytes());

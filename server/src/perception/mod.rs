@@ -14,12 +14,20 @@
 //! and loads it once per process. Every failure — a missing library or model, an image that is not
 //! a PNG, a model whose inputs or outputs are not the expected shape — is a [`PerceptionError`]
 //! naming the file, never a panic.
+//!
+//! Masks from depth, for a real robot known only through its RGB-D camera: [`geometry`] is the
+//! camera as ROS has it (intrinsics, extrinsics, pixel → base-frame point), [`depth_noise`] what
+//! a real depth camera does to the simulator's exact depth, and [`tabletop`] the class-agnostic
+//! segmentation of what stands on a table (docs/perception.md, "Masks from depth").
 
 pub mod anchors;
 pub mod config;
+pub mod depth_noise;
+pub mod geometry;
 pub mod labels;
 pub mod nms;
 pub mod ssd;
+pub mod tabletop;
 
 // Shared with the image encoders of `noir-learn`: one ONNX Runtime per process.
 pub use noir_onnx::{OnnxError, image, runtime};
@@ -168,6 +176,9 @@ pub enum PerceptionError {
     /// The runtime library or an image (see [`OnnxError`]).
     #[error(transparent)]
     Onnx(#[from] OnnxError),
+    /// A depth image, its camera or the tabletop segmentation's parameters.
+    #[error(transparent)]
+    Depth(#[from] geometry::DepthError),
     #[error("model file {path} not found ({hint})")]
     ModelNotFound { path: PathBuf, hint: String },
     #[error("cannot load the ONNX model {path}: {source}")]
