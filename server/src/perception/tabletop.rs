@@ -5,9 +5,12 @@
 //! 1. back-project the depth image to points in the base frame ([`super::geometry`]);
 //! 2. RANSAC the dominant plane whose normal is within `max_plane_tilt_rad` of the base's up
 //!    axis (seeded), refined by least squares on its inliers;
-//! 3. keep the points above it within a height band, cluster them by Euclidean distance on a
-//!    subsampled grid, drop tiny clusters and those that reach above `max_object_height_m`
-//!    (an arm, a person, a shelf: not something on the table);
+//! 3. keep the points above it within a height band and outside the robot's own footprint (the
+//!    simplest self-filter: the arm's base column is in view of any camera over its table),
+//!    cluster them by Euclidean distance on a
+//!    subsampled grid, drop tiny clusters, those that reach above `max_object_height_m` (an
+//!    arm, a person, a shelf: not something on the table) and those whose lowest point is higher
+//!    than `max_bottom_height_m` (nothing holds them up: a gripper above the table);
 //! 4. give every valid full-resolution pixel above the plane to the nearest cluster;
 //! 5. refine on the RGB image: grow each mask into neighbouring pixels with no usable depth (holes
 //!    at edges, the bottom few mm of an object that sit in the plane's band) whose colour is
@@ -46,8 +49,15 @@ pub struct TabletopParams {
     /// the plane's noise (3σ of the depth noise at 1.5 m is 12 mm).
     pub min_height_m: f64,
     pub max_height_m: f64,
+    /// Points within this horizontal distance of the base frame's origin are the robot's own
+    /// body, m (0: no self-filter). The Franka's base column is 0.11 m in radius.
+    pub robot_footprint_radius_m: f64,
     /// A cluster reaching higher than this is dropped (it continues above the band), m.
     pub max_object_height_m: f64,
+    /// A cluster whose lowest point is higher than this is dropped (it floats: a gripper, an
+    /// arm's link), m. Above `min_height_m` by enough for an object whose foot is hidden behind
+    /// another.
+    pub max_bottom_height_m: f64,
     /// Points nearer than this are in one cluster, m.
     pub cluster_tolerance_m: f64,
     /// Clusters of fewer (subsampled) points are dropped.
@@ -76,7 +86,9 @@ impl Default for TabletopParams {
             max_plane_tilt_rad: 15f64.to_radians(),
             min_height_m: 0.012,
             max_height_m: 0.6,
+            robot_footprint_radius_m: 0.15,
             max_object_height_m: 0.45,
+            max_bottom_height_m: 0.08,
             cluster_tolerance_m: 0.015,
             min_cluster_points: 25,
             assign_radius_m: 0.02,
@@ -111,6 +123,13 @@ impl TabletopParams {
         positive("cluster_tolerance_m", self.cluster_tolerance_m)?;
         positive("assign_radius_m", self.assign_radius_m)?;
         positive("color_tolerance", self.color_tolerance)?;
+        if !(self.robot_footprint_radius_m.is_finite() && self.robot_footprint_radius_m >= 0.0) {
+            return Err(DepthError::BadParam {
+                field: "robot_footprint_radius_m",
+                value: self.robot_footprint_radius_m,
+                expected: "finite and >= 0",
+            });
+        }
         let above = |field: &'static str, value: f64, floor: f64, expected: &'static str| {
             if value.is_finite() && value > floor {
                 Ok(())
@@ -131,6 +150,12 @@ impl TabletopParams {
         above(
             "max_object_height_m",
             self.max_object_height_m,
+            self.min_height_m,
+            "> min_height_m",
+        )?;
+        above(
+            "max_bottom_height_m",
+            self.max_bottom_height_m,
             self.min_height_m,
             "> min_height_m",
         )
@@ -163,8 +188,9 @@ pub struct Segment {
     /// Mean of the base-frame points of its pixels with depth, m: the centroid of the visible
     /// surface (nearer the camera than the object's own centre).
     pub centroid_base_m: Point3<f64>,
-    /// Its highest point above the support plane, m.
+    /// Its highest and lowest points above the support plane, m.
     pub top_height_m: f64,
+    pub bottom_height_m: f64,
     /// Subsampled points its cluster had.
     pub n_points: usize,
 }
@@ -273,9 +299,10 @@ pub fn segment_tabletop_with_plane(
     );
 
     // 3. Points above it, clustered.
+    let footprint2 = params.robot_footprint_radius_m.powi(2);
     let in_band = |p: &Point3<f64>| {
         let z = plane.height_m(p);
-        z > params.min_height_m && z <= params.max_height_m
+        z > params.min_height_m && z <= params.max_height_m && p.x * p.x + p.y * p.y >= footprint2
     };
     let sampled: Vec<(usize, Point3<f64>)> = grid(w, h, params.stride_px)
         .filter_map(|i| points[i].filter(&in_band).map(|p| (i, p)))
@@ -287,12 +314,18 @@ pub fn segment_tabletop_with_plane(
     let n_clusters = labels.iter().copied().max().map_or(0, |m| m + 1);
     let mut size = vec![0usize; n_clusters];
     let mut top_m = vec![f64::MIN; n_clusters];
+    let mut bottom_m = vec![f64::MAX; n_clusters];
     for (p, &l) in sampled_points.iter().zip(&labels) {
         size[l] += 1;
         top_m[l] = top_m[l].max(plane.height_m(p));
+        bottom_m[l] = bottom_m[l].min(plane.height_m(p));
     }
     let kept: Vec<bool> = (0..n_clusters)
-        .map(|l| size[l] >= params.min_cluster_points && top_m[l] <= params.max_object_height_m)
+        .map(|l| {
+            size[l] >= params.min_cluster_points
+                && top_m[l] <= params.max_object_height_m
+                && bottom_m[l] <= params.max_bottom_height_m
+        })
         .collect();
 
     // 4. Each full-resolution pixel above the plane to the nearest kept cluster.
@@ -366,6 +399,7 @@ pub fn segment_tabletop_with_plane(
             },
             centroid_base_m: Point3::from(sum / n as f64),
             top_height_m: top_m[label],
+            bottom_height_m: bottom_m[label],
             n_points: size[label],
         });
     }
@@ -716,6 +750,14 @@ mod tests {
         (rgb, depth, a, b)
     }
 
+    /// No self-filter: the hand-drawn boxes are near the base frame's origin.
+    fn params() -> TabletopParams {
+        TabletopParams {
+            robot_footprint_radius_m: 0.0,
+            ..TabletopParams::default()
+        }
+    }
+
     fn iou(a: &[bool], b: &[bool]) -> f64 {
         let inter = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
         let union = a.iter().zip(b).filter(|(x, y)| **x || **y).count();
@@ -737,7 +779,7 @@ mod tests {
             H,
             &intrinsics(),
             &looking_down(),
-            &TabletopParams::default(),
+            &params(),
         )
         .unwrap();
         assert!(t.plane.normal.z > 0.999 && t.plane.offset_m.abs() < 1e-6);
@@ -768,9 +810,36 @@ mod tests {
     }
 
     #[test]
+    fn a_floating_thing_is_not_on_the_table() {
+        let (rgb, mut depth, _, b) = frame();
+        // Box a's top 30 cm above the table with nothing under it (a gripper, seen from above).
+        for d in depth.iter_mut().filter(|d| **d < 1.0) {
+            *d = 0.7;
+        }
+        for (i, d) in depth.iter_mut().enumerate() {
+            if b[i] {
+                *d = 0.95;
+            }
+        }
+        let segments = segment_tabletop(
+            &rgb,
+            &depth,
+            W,
+            H,
+            &intrinsics(),
+            &looking_down(),
+            &params(),
+        )
+        .unwrap();
+        assert_eq!(segments.len(), 1);
+        assert!(iou(&segments[0].mask.inside, &b) > 0.99);
+        assert!((segments[0].bottom_height_m - 0.05).abs() < 1e-6);
+    }
+
+    #[test]
     fn bad_input_is_an_error_naming_the_field() {
         let (rgb, depth, _, _) = frame();
-        let p = TabletopParams::default();
+        let p = params();
         let run = |rgb: &[u8], depth: &[f32], k: &Intrinsics, pose: &Isometry3<f64>, p| {
             segment_tabletop(rgb, depth, W, H, k, pose, p)
         };
