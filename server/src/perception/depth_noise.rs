@@ -311,9 +311,7 @@ mod tests {
                 depth[y * w + x] = 1.0;
             }
         }
-        for x in 0..w {
-            depth[x] = 0.1;
-        }
+        depth[..w].fill(0.1);
         let noise = DepthNoise {
             edge_dropout: 1.0,
             dropout: 0.0,
