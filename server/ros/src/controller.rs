@@ -48,8 +48,12 @@ impl Drop for ControllerHandle {
     }
 }
 
-enum Event {
-    Goal(String),
+/// What reaches the robot thread from a wire (ROS 1 topics here, the ROS 2 action in
+/// `crate::ros2::controller`).
+pub(crate) enum Event {
+    /// A goal, parsed (a goal without a readable id has nobody to answer and is dropped by
+    /// the wire).
+    Goal(GoalMessage),
     Stop,
     /// A heartbeat, stamped when the reader got it (not when the robot thread looks).
     Heartbeat(Instant),
@@ -129,7 +133,11 @@ pub async fn spawn_controller(
         tokio::spawn(async move {
             while let Some(m) = goals.next().await {
                 let Ok(m) = m else { continue };
-                if goal_tx.send(Event::Goal(m.data)).is_err() {
+                // Without a goal id there is nobody to answer.
+                let Ok(goal) = serde_json::from_str::<GoalMessage>(&m.data) else {
+                    continue;
+                };
+                if goal_tx.send(Event::Goal(goal)).is_err() {
                     break;
                 }
             }
@@ -198,7 +206,8 @@ pub async fn spawn_controller(
     })
 }
 
-enum Outgoing {
+/// What the robot thread tells the wire.
+pub(crate) enum Outgoing {
     Status(StatusMessage),
     Joints(JointStateMsg),
 }
@@ -226,12 +235,12 @@ pub const FIRST_HEARTBEAT_WAIT: Duration = Duration::from_secs(1);
 const HALT_STEPS: usize = 10;
 
 /// The deadman's settings.
-struct Deadman {
-    timeout: Duration,
+pub(crate) struct Deadman {
+    pub(crate) timeout: Duration,
     /// How long a goal waits for a first heartbeat.
-    first_wait: Duration,
+    pub(crate) first_wait: Duration,
     /// For the reasons reported.
-    topic: String,
+    pub(crate) topic: String,
 }
 
 impl Deadman {
@@ -270,12 +279,7 @@ impl Robot<'_> {
             .send(Outgoing::Joints(joints_of(self.robot.as_ref())));
     }
 
-    fn on_goal(&mut self, text: &str, deadman: &Deadman) {
-        let goal: GoalMessage = match serde_json::from_str(text) {
-            Ok(g) => g,
-            // Without a goal id there is nobody to answer.
-            Err(_) => return,
-        };
+    fn on_goal(&mut self, goal: GoalMessage, deadman: &Deadman) {
         if !self.seen.insert(goal.goal_id.clone()) {
             return; // a repeat of a goal we have
         }
@@ -361,7 +365,7 @@ impl Robot<'_> {
 
     fn on_event(&mut self, event: Event, deadman: &Deadman, stop_topic: &str) {
         match event {
-            Event::Goal(text) => self.on_goal(&text, deadman),
+            Event::Goal(goal) => self.on_goal(goal, deadman),
             Event::Stop => {
                 self.halt(format!("stop requested on {stop_topic}"));
                 // A stop also ends a goal that has not started yet.
@@ -430,7 +434,7 @@ impl Robot<'_> {
 /// seen between steps (the backend's `interrupt` holds the joints where they are). Between
 /// steps it waits on the events with a timeout: the next step, or the moment the deadman runs
 /// out, whichever is first, so a halt is late by at most the step in progress.
-fn run_robot(
+pub(crate) fn run_robot(
     robot: Box<dyn RobotBackend + Send>,
     events: &mpsc::Receiver<Event>,
     out: &async_mpsc::UnboundedSender<Outgoing>,

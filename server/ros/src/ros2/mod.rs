@@ -2,6 +2,7 @@
 //! [`msgs`] has the message layouts; the backend's link speaks the controller's
 //! `noir_msgs/action/Skill` action (server/ros/interfaces/noir_msgs).
 
+pub mod controller;
 pub(crate) mod link;
 pub mod msgs;
 
