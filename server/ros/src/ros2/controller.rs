@@ -260,7 +260,7 @@ impl Wire {
                     goal_id: GoalId::ZERO,
                     stamp: ros2_client::builtin_interfaces::Time::ZERO,
                 });
-                self.on_cancel(req, info);
+                self.on_cancel(req, &info);
             }
             while let Ok(Some((req, r))) = self.server.receive_result_request() {
                 busy = true;
@@ -316,7 +316,7 @@ impl Wire {
         }));
     }
 
-    fn on_cancel(&mut self, req: RmwRequestId, info: GoalInfo) {
+    fn on_cancel(&mut self, req: RmwRequestId, info: &GoalInfo) {
         let all = info.goal_id == GoalId::ZERO;
         let mut canceling = Vec::new();
         for g in self.goals.iter_mut() {
