@@ -88,21 +88,27 @@ enum Command {
     // A later --task or --report wins, so `scripts/run --task PourTea` overrides its default.
     #[command(args_override_self = true)]
     Demo(DemoArgs),
-    /// Stand in for a lab's robot: NOIR's reference ROS 1 controller node with the task's
-    /// simulator behind it, in real time, on the master of `[robot.ros]` (or, with --roscore,
-    /// a roscore of its own). Prints the master URI, then runs until SIGINT or SIGTERM.
+    /// Stand in for a lab's robot: NOIR's reference controller with the task's simulator behind
+    /// it, in real time. ROS 1: a node on the master of `[robot.ros]` (or, with --roscore, a
+    /// roscore of its own); ROS 2 (--middleware ros2): the noir_msgs/action/Skill action on the
+    /// DDS domain. Prints where, then runs until SIGINT or SIGTERM.
     ///
     /// Then a session on it: `NOIR_ROBOT__BACKEND=ros NOIR_ROBOT__ROS__MASTER_URI=URI noir
-    /// demo --task NAME ...` (add NOIR_ROBOT__ROS__ROBOT=tiago for a Tiago task).
+    /// demo --task NAME ...` (ROS 2: NOIR_ROBOT__ROS__TRANSPORT=ros2; add
+    /// NOIR_ROBOT__ROS__ROBOT=tiago for a Tiago task).
     RobotSim {
         /// The task whose scene the robot stands in, e.g. WipeSpill.
         #[arg(long)]
         task: String,
         #[arg(long, default_value = "config/tasks")]
         tasks_dir: PathBuf,
-        /// Start a roscore of its own on a free loopback port.
+        /// Start a roscore of its own on a free loopback port (ROS 1).
         #[arg(long)]
         roscore: bool,
+        /// ROS 1 (the topic contract on a master) or ROS 2 (the noir_msgs/action/Skill action
+        /// over DDS, on `[robot.ros.ros2] domain_id` or ROS_DOMAIN_ID).
+        #[arg(long, value_enum, default_value_t = MiddlewareArg::Ros1)]
+        middleware: MiddlewareArg,
         #[command(flatten)]
         config: ConfigArgs,
     },
@@ -636,8 +642,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             task,
             tasks_dir,
             roscore,
+            middleware,
             config,
-        } => robot_sim(&task, &tasks_dir, roscore, &config),
+        } => robot_sim(&task, &tasks_dir, roscore, middleware, &config),
         Command::Report { sessions, json } => {
             use noir_server::session::report;
             let mut metrics = Vec::with_capacity(sessions.len());
@@ -715,6 +722,7 @@ fn robot_sim(
     task: &str,
     tasks_dir: &std::path::Path,
     own_roscore: bool,
+    middleware: MiddlewareArg,
     config: &ConfigArgs,
 ) -> anyhow::Result<()> {
     use noir_server::session::stand_in;
@@ -729,6 +737,25 @@ fn robot_sim(
     rt.block_on(async {
         let stop = StopSignals::install()?;
         let make = || Ok(noir_server::tasks::tasks_check::simulator(&task)?);
+        if middleware == MiddlewareArg::Ros2 {
+            anyhow::ensure!(!own_roscore, "--roscore is for --middleware ros1 (ROS 2 has no master)");
+            let robot = stand_in::start_ros2(make, &config.robot.ros)?;
+            let topics = config.robot.ros.check()?;
+            println!(
+                "robot-sim: {} ({:?}) on ROS 2 domain {} serving {} (noir_msgs/action/Skill)",
+                task.name,
+                robot.robot,
+                robot.domain_id.unwrap_or_default(),
+                topics.action
+            );
+            println!(
+                "run a session on it: NOIR_ROBOT__BACKEND=ros NOIR_ROBOT__ROS__TRANSPORT=ros2 noir demo --task {} --report DIR",
+                task.name
+            );
+            stop.wait().await;
+            drop(robot);
+            return anyhow::Ok(());
+        }
         let robot = stand_in::start(make, &config.robot.ros, own_roscore).await?;
         println!(
             "robot-sim: {} ({:?}) on ROS master {} as node {}",
@@ -1038,4 +1065,11 @@ fn init_tracing(filter: &str) {
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .init();
+}
+
+/// `noir robot-sim --middleware`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum MiddlewareArg {
+    Ros1,
+    Ros2,
 }
