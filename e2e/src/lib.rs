@@ -97,12 +97,28 @@ impl TestServer {
     }
 }
 
+/// The socket type of [`WsClient`].
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
 /// A raw protocol client over a real websocket, for bad-input and clock tests.
+///
+/// A background task reads the socket all the time, as a browser does: it answers the server's
+/// pings (tungstenite replies on its next read) and queues frames until the test reads them, so
+/// a test that is busy elsewhere for longer than the server's liveness timeout is not dropped.
 #[derive(Debug)]
 pub struct WsClient {
-    socket: tokio_tungstenite::WebSocketStream<
-        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
-    >,
+    sink: futures_util::stream::SplitSink<Socket, Message>,
+    /// Every frame read, in order; closed when the socket ends.
+    frames: tokio::sync::mpsc::UnboundedReceiver<Result<Message, String>>,
+    reader: tokio::task::JoinHandle<()>,
+}
+
+impl Drop for WsClient {
+    fn drop(&mut self) {
+        // The reader holds the socket's read half: without it the connection closes.
+        self.reader.abort();
+    }
 }
 
 /// How long a test waits for one expected frame.
@@ -113,7 +129,22 @@ impl WsClient {
         let (socket, _) = tokio_tungstenite::connect_async(url)
             .await
             .context("websocket connect")?;
-        Ok(Self { socket })
+        let (sink, mut stream) = socket.split();
+        // Unbounded: a test's client, read at the test's pace; a bound would stop the pongs.
+        let (tx, frames) = tokio::sync::mpsc::unbounded_channel();
+        let reader = tokio::spawn(async move {
+            while let Some(frame) = stream.next().await {
+                let end = frame.is_err();
+                if tx.send(frame.map_err(|e| e.to_string())).is_err() || end {
+                    return;
+                }
+            }
+        });
+        Ok(Self {
+            sink,
+            frames,
+            reader,
+        })
     }
 
     /// Connect and complete `hello`, returning the client and its welcome.
@@ -137,11 +168,11 @@ impl WsClient {
     }
 
     pub async fn send_text(&mut self, text: String) -> Result<()> {
-        Ok(self.socket.send(Message::text(text)).await?)
+        Ok(self.sink.send(Message::text(text)).await?)
     }
 
     pub async fn send_raw(&mut self, msg: Message) -> Result<()> {
-        Ok(self.socket.send(msg).await?)
+        Ok(self.sink.send(msg).await?)
     }
 
     /// The next server frame, decoded. Errors on close, timeout or an undecodable frame.
@@ -160,7 +191,7 @@ impl WsClient {
     async fn next_within(&mut self, timeout: Duration) -> Result<Option<ServerEvent>> {
         let deadline = tokio::time::Instant::now() + timeout;
         loop {
-            let Ok(frame) = tokio::time::timeout_at(deadline, self.socket.next()).await else {
+            let Ok(frame) = tokio::time::timeout_at(deadline, self.frames.recv()).await else {
                 return Ok(None);
             };
             match frame {
@@ -248,14 +279,14 @@ impl WsClient {
     /// The close frame the server ends with (skipping text frames before it).
     pub async fn recv_close(&mut self) -> Result<Option<u16>> {
         loop {
-            let frame = tokio::time::timeout(FRAME_TIMEOUT, self.socket.next())
+            let frame = tokio::time::timeout(FRAME_TIMEOUT, self.frames.recv())
                 .await
                 .context("no close within the timeout")?;
             match frame {
                 Some(Ok(Message::Close(frame))) => {
-                    // Reading on sends our close reply, completing the handshake.
+                    // The reader reading on sends our close reply, completing the handshake.
                     while let Ok(Some(Ok(_))) =
-                        tokio::time::timeout(FRAME_TIMEOUT, self.socket.next()).await
+                        tokio::time::timeout(FRAME_TIMEOUT, self.frames.recv()).await
                     {
                     }
                     return Ok(frame.map(|f| u16::from(f.code)));
