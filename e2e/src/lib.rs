@@ -19,6 +19,9 @@ use tokio_tungstenite::tungstenite::Message;
 
 /// The experimenter token every test server uses.
 pub const TEST_TOKEN: &str = "e2e-token-0123456789abcdef";
+/// The participant pairing code every test server uses (pages opened with
+/// `handle().participant_url()` carry it in the URL, as `noir serve`'s printed URL does).
+pub const TEST_PAIR_CODE: &str = "e2e-pair-0123";
 
 /// The workspace root (this crate lives in `e2e/`).
 pub fn workspace_root() -> PathBuf {
@@ -71,6 +74,7 @@ impl TestServer {
         config.server.port = 0;
         config.server.static_dir = workspace_root().join("static");
         config.server.experimenter_token = TEST_TOKEN.into();
+        config.server.participant_pairing_code = TEST_PAIR_CODE.into();
         // No session file per test server and no LSL outlet on the network; tests of those
         // turn them on in `configure`.
         config.recording.dir = PathBuf::new();
@@ -147,9 +151,15 @@ impl WsClient {
         })
     }
 
-    /// Connect and complete `hello`, returning the client and its welcome.
+    /// Connect and complete `hello`, returning the client and its welcome. A participant
+    /// without a `token` says [`TEST_PAIR_CODE`], as a page opened with the participant URL
+    /// does (tests of pairing send their own hello).
     pub async fn join(url: &str, role: Role, token: Option<&str>) -> Result<(Self, ServerEvent)> {
         let mut c = Self::connect(url).await?;
+        let token = match (role, token) {
+            (Role::Participant, None) => Some(TEST_PAIR_CODE),
+            (_, token) => token,
+        };
         c.send(ClientMessage::Hello {
             role,
             token: token.map(str::to_owned),

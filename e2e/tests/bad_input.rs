@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
-use noir_e2e::{TEST_TOKEN, TestServer, WsClient, init_test_logging};
+use noir_e2e::{TEST_PAIR_CODE, TEST_TOKEN, TestServer, WsClient, init_test_logging};
 use noir_protocol::{
     ClientMessage, ControlCommand, ErrorCode, LogLevel, MAX_MESSAGE_BYTES, Role, ServerMessage,
 };
@@ -148,7 +148,7 @@ async fn messages_before_hello_are_refused_but_hello_still_works() {
     assert!(m.contains("clock_ping"), "{m}");
     c.send(ClientMessage::Hello {
         role: Role::Participant,
-        token: None,
+        token: Some(TEST_PAIR_CODE.into()),
         client_name: "late".into(),
     })
     .await

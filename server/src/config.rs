@@ -215,6 +215,10 @@ pub struct ServerConfig {
     pub static_dir: PathBuf,
     pub allowed_origins: Vec<String>,
     pub experimenter_token: String,
+    /// Whether a participant's hello must carry the pairing code of the participant URL.
+    pub participant_pairing: bool,
+    /// The pairing code; empty = random at every start.
+    pub participant_pairing_code: String,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -528,6 +532,8 @@ pub enum ConfigError {
 
 /// Minimum length of a configured experimenter token: anything shorter is guessable.
 pub const MIN_TOKEN_CHARS: usize = 16;
+/// Shortest participant pairing code a config may set (it goes in a URL: URL-safe only).
+pub const MIN_PAIRING_CODE_CHARS: usize = 8;
 
 impl Config {
     /// The embedded default alone.
@@ -618,6 +624,18 @@ impl Config {
             return Err(bad(
                 "server.experimenter_token",
                 "may hold only printable ASCII without spaces".into(),
+            ));
+        }
+        let code = &self.server.participant_pairing_code;
+        let url_safe = |c: char| c.is_ascii_alphanumeric() || c == '-' || c == '_';
+        if !code.is_empty() && (code.len() < MIN_PAIRING_CODE_CHARS || !code.chars().all(url_safe))
+        {
+            return Err(bad(
+                "server.participant_pairing_code",
+                format!(
+                    "must be empty (random) or at least {MIN_PAIRING_CODE_CHARS} letters, digits, \
+                     '-' or '_'"
+                ),
             ));
         }
         for (i, origin) in self.server.allowed_origins.iter().enumerate() {

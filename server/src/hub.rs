@@ -50,6 +50,12 @@ impl Default for ServerClock {
     }
 }
 
+/// Compare without an early exit, so response timing does not leak a secret's prefix.
+fn constant_time_eq(secret: &str, candidate: &str) -> bool {
+    let (a, b) = (secret.as_bytes(), candidate.as_bytes());
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
 /// What a connection's writer sends.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outgoing {
@@ -128,6 +134,11 @@ struct Inner {
     /// The last [`LOG_BACKLOG`] dashboard log lines.
     log_backlog: std::collections::VecDeque<LogLine>,
     status_seq: u32,
+    /// The participant page that presents the stimuli: the first participant to join while
+    /// none did, and when it leaves, the oldest participant still connected (a page that
+    /// reconnected before its old socket was found dead). Only its reports count, and the
+    /// watchdogs follow it alone.
+    presenter: Option<ClientId>,
 }
 
 /// Shared state of all connections.
@@ -136,6 +147,8 @@ pub struct Hub {
     clock: ServerClock,
     run_id: String,
     experimenter_token: String,
+    /// What a participant's hello must carry; `None` when pairing is off (local development).
+    pairing_code: Option<String>,
     ping_interval_ms: u32,
     next_id: AtomicU64,
     inner: Mutex<Inner>,
@@ -155,6 +168,7 @@ impl Hub {
             clock: ServerClock::new(),
             run_id,
             experimenter_token,
+            pairing_code: None,
             ping_interval_ms,
             next_id: AtomicU64::new(1),
             inner: Mutex::new(Inner::default()),
@@ -195,10 +209,30 @@ impl Hub {
         self.ping_interval_ms
     }
 
+    /// Require `code` in every participant's hello (`None`: any participant hello is taken).
+    #[must_use]
+    pub fn with_pairing_code(mut self, code: Option<String>) -> Self {
+        self.pairing_code = code;
+        self
+    }
+
+    /// The code the participant URL carries, if pairing is on.
+    pub fn pairing_code(&self) -> Option<&str> {
+        self.pairing_code.as_deref()
+    }
+
     /// Constant-time comparison, so response timing does not leak the token prefix.
     pub fn token_matches(&self, candidate: &str) -> bool {
-        let (a, b) = (self.experimenter_token.as_bytes(), candidate.as_bytes());
-        a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+        constant_time_eq(&self.experimenter_token, candidate)
+    }
+
+    /// Whether a participant's hello with `candidate` may join: always when pairing is off.
+    pub fn pairing_matches(&self, candidate: Option<&str>) -> bool {
+        match (&self.pairing_code, candidate) {
+            (None, _) => true,
+            (Some(code), Some(c)) => constant_time_eq(code, c),
+            (Some(_), None) => false,
+        }
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
@@ -262,6 +296,10 @@ impl Hub {
         };
         let status = {
             let mut inner = self.lock();
+            // The first participant while none presents becomes the presenter.
+            if role == Role::Participant && inner.presenter.is_none() {
+                inner.presenter = Some(client_id);
+            }
             inner.clients.insert(
                 client_id,
                 Entry {
@@ -276,16 +314,28 @@ impl Hub {
         (client_id, status)
     }
 
-    /// Mark a connection gone; its row stays (disconnected) until pruned.
-    pub fn leave(&self, client_id: ClientId) {
+    /// Mark a connection gone; its row stays (disconnected) until pruned. Returns the
+    /// participant that presents in its place, when it was the presenter and another is left.
+    pub fn leave(&self, client_id: ClientId) -> Option<ClientId> {
         let now_us = self.now_us();
-        {
+        let promoted = {
             let mut inner = self.lock();
             if let Some(e) = inner.clients.get_mut(&client_id) {
                 e.summary.state = ConnectionState::Disconnected;
                 e.outbox = None;
                 e.disconnected_at_us = now_us;
             }
+            let promoted = if inner.presenter == Some(client_id) {
+                // Ids grow with each join: the first connected one is the oldest page.
+                inner.presenter = inner
+                    .clients
+                    .values()
+                    .find(|e| e.outbox.is_some() && e.summary.role == Role::Participant)
+                    .map(|e| e.summary.client_id);
+                inner.presenter
+            } else {
+                None
+            };
             let mut gone: Vec<(i64, ClientId)> = inner
                 .clients
                 .values()
@@ -298,8 +348,10 @@ impl Hub {
                     inner.clients.remove(id);
                 }
             }
-        }
+            promoted
+        };
         self.changed();
+        promoted
     }
 
     /// Note that a frame arrived from this client (no dashboard push: rows carry it next time).
@@ -346,7 +398,13 @@ impl Hub {
             .and_then(|e| e.summary.refresh.clone())
     }
 
-    /// Connected participants, by id.
+    /// The participant page that presents the stimuli, if one is connected: the page the
+    /// session's watchdogs follow and the only one whose reports count.
+    pub fn presenter(&self) -> Option<ClientId> {
+        self.lock().presenter
+    }
+
+    /// Every connected participant, by id (the presenter and any second page).
     pub fn participant_ids(&self) -> Vec<ClientId> {
         self.lock()
             .clients
@@ -580,6 +638,7 @@ mod tests {
         let p = h.join(Role::Participant, "p".into(), ptx).0;
         h.join(Role::Experimenter, "e".into(), etx);
         assert_eq!(h.participant_ids(), vec![p]);
+        assert_eq!(h.presenter(), Some(p));
         let msg = ServerMessage::MeasureRefresh {
             seq: 1,
             duration_ms: 1000,
@@ -600,6 +659,35 @@ mod tests {
         assert_eq!(h.refresh_of(p), Some(report));
         h.leave(p);
         assert!(h.participant_ids().is_empty());
+        assert_eq!(h.presenter(), None);
+    }
+
+    #[test]
+    fn the_first_participant_presents_and_the_oldest_left_takes_over() {
+        let h = hub();
+        let (tx, _rx) = mpsc::channel(4);
+        let first = h.join(Role::Participant, "first".into(), tx.clone()).0;
+        let second = h.join(Role::Participant, "second".into(), tx.clone()).0;
+        let third = h.join(Role::Participant, "third".into(), tx.clone()).0;
+        assert_eq!(h.presenter(), Some(first));
+        assert_eq!(h.leave(third), None, "not the presenter: nothing changes");
+        assert_eq!(h.presenter(), Some(first));
+        assert_eq!(h.leave(first), Some(second));
+        assert_eq!(h.presenter(), Some(second));
+        assert_eq!(h.leave(second), None);
+        assert_eq!(h.presenter(), None);
+        let fourth = h.join(Role::Participant, "fourth".into(), tx).0;
+        assert_eq!(h.presenter(), Some(fourth));
+    }
+
+    #[test]
+    fn pairing_code_is_required_only_when_set() {
+        assert!(hub().pairing_matches(None));
+        let h = hub().with_pairing_code(Some("c0de".into()));
+        assert!(h.pairing_matches(Some("c0de")));
+        assert!(!h.pairing_matches(Some("c0dE")));
+        assert!(!h.pairing_matches(Some("")));
+        assert!(!h.pairing_matches(None));
     }
 
     #[test]

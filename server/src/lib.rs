@@ -46,7 +46,9 @@ const TRANSPORT_MAX_BYTES: usize = 16 * MAX_MESSAGE_BYTES;
 /// How long shutdown waits for websocket tasks to send their goodbyes.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
 /// Page paths that all serve `index.html`; the wasm app picks the page from the path.
-pub const PAGE_PATHS: &[&str] = &["/", "/participant", "/experimenter"];
+pub const PAGE_PATHS: &[&str] = &["/", PARTICIPANT_PATH, "/experimenter"];
+/// The participant page's path; its URL carries the pairing code as `#pair=CODE`.
+pub const PARTICIPANT_PATH: &str = "/participant";
 
 /// Shared by every request handler.
 #[derive(Debug, Clone)]
@@ -201,6 +203,7 @@ pub struct ServerHandle {
     live: Arc<Live>,
     sessions: Arc<session::manager::SessionManager>,
     token: String,
+    pairing_code: Option<String>,
     serve: tokio::task::JoinHandle<std::io::Result<()>>,
 }
 
@@ -243,8 +246,18 @@ impl ServerHandle {
         format!("http://{}", SocketAddr::new(ip, self.local_addr.port()))
     }
 
+    /// With the pairing code in the fragment (when pairing is on), which browsers never send
+    /// to the server, so it stays out of HTTP logs and `Referer` headers like the token.
     pub fn participant_url(&self) -> String {
-        format!("{}/participant", self.base_url())
+        match &self.pairing_code {
+            Some(code) => format!("{}{PARTICIPANT_PATH}#pair={code}", self.base_url()),
+            None => format!("{}{PARTICIPANT_PATH}", self.base_url()),
+        }
+    }
+
+    /// The code a participant's hello must carry (`None`: pairing is off).
+    pub fn pairing_code(&self) -> Option<&str> {
+        self.pairing_code.as_deref()
     }
 
     /// Carries the token in the fragment, which browsers never send to the server or log.
@@ -341,11 +354,23 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
         "" => random_hex(16)?,
         t => t.to_owned(),
     };
-    let hub = Arc::new(Hub::new(
-        token.clone(),
-        config.clock.ping_interval_ms,
-        random_hex(8)?,
-    ));
+    let pairing_code = match (
+        config.server.participant_pairing,
+        config.server.participant_pairing_code.as_str(),
+    ) {
+        (false, _) => {
+            tracing::warn!(
+                "participant pairing is off: any socket may say it is the participant page"
+            );
+            None
+        }
+        (true, "") => Some(random_hex(8)?),
+        (true, code) => Some(code.to_owned()),
+    };
+    let hub = Arc::new(
+        Hub::new(token.clone(), config.clock.ping_interval_ms, random_hex(8)?)
+            .with_pairing_code(pairing_code.clone()),
+    );
     let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
     let scene_error = |source| StartError::Scene {
         name: "tabletop".into(),
@@ -414,6 +439,7 @@ pub async fn start(config: &Config) -> Result<ServerHandle, StartError> {
         live,
         sessions: manager,
         token,
+        pairing_code,
         serve,
     })
 }

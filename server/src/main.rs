@@ -463,6 +463,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if !config.server.experimenter_token.is_empty() {
                 config.server.experimenter_token = "(set, hidden)".into();
             }
+            if !config.server.participant_pairing_code.is_empty() {
+                config.server.participant_pairing_code = "(set, hidden)".into();
+            }
             println!("{config:#?}");
             Ok(())
         }

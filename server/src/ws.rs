@@ -3,7 +3,13 @@
 //!
 //! Bad input never ends a connection: a malformed, oversized, unknown or forbidden frame gets an
 //! `error` reply and a dashboard log line, and the next frame is read as usual. The only closes
-//! the server starts are a wrong experimenter token, no `hello` in time, and shutdown.
+//! the server starts are a wrong experimenter token or pairing code, no `hello` in time, a peer
+//! silent for [`LIVENESS_TIMEOUT`], and shutdown.
+//!
+//! Liveness is measured, not assumed: the writer sends a websocket ping every [`PING_INTERVAL`]
+//! (browsers answer on their own), and a connection from which nothing (a pong or any frame)
+//! arrived for [`LIVENESS_TIMEOUT`] is half-open (a cable pulled, a laptop asleep, a proxy that
+//! stopped forwarding): it is ended at once and leaves the hub exactly as a closed one does.
 
 use std::fmt::Display;
 use std::sync::Arc;
@@ -17,6 +23,7 @@ use noir_protocol::{
 use tokio::sync::{broadcast, mpsc, watch};
 use tokio::time::{Instant, MissedTickBehavior};
 
+use crate::PARTICIPANT_PATH;
 use crate::hub::{Hub, OUTBOX_DEPTH, Outgoing};
 use crate::stimulus::Stimulus;
 
@@ -26,6 +33,11 @@ pub const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
 const DASHBOARD_MIN_INTERVAL: Duration = Duration::from_millis(100);
 /// And at least one a second, so `last_seen` stays fresh.
 const DASHBOARD_MAX_INTERVAL: Duration = Duration::from_secs(1);
+/// How often the server pings every connection.
+pub const PING_INTERVAL: Duration = Duration::from_secs(1);
+/// A connection from which nothing arrived for this long is taken as gone: three pings
+/// unanswered. Short enough that a lost participant page halts the robot within seconds.
+pub const LIVENESS_TIMEOUT: Duration = Duration::from_secs(3);
 /// How long to wait for the peer's close reply after sending ours.
 const CLOSE_DRAIN: Duration = Duration::from_secs(2);
 /// Longest text a client may put in a name, a renderer string, a key, a reason or an error,
@@ -57,7 +69,7 @@ where
     let hub = Arc::clone(stimulus.hub());
     let _guard = hub.connection_guard();
     let (tx, rx) = mpsc::channel(OUTBOX_DEPTH);
-    let writer = tokio::spawn(write_loop(
+    let mut writer = tokio::spawn(write_loop(
         Arc::clone(&hub),
         Arc::clone(&stimulus),
         sink,
@@ -77,6 +89,9 @@ where
     // Once we have asked to close, keep reading (and ignoring) until the peer's close reply: a
     // socket dropped with unread data is reset, and the peer would lose our goodbye and close.
     let mut closing: Option<Instant> = None;
+    // When anything last arrived from the peer (a pong counts).
+    let mut last_rx = Instant::now();
+    let mut half_open = false;
     loop {
         let next = tokio::select! {
             biased;
@@ -86,6 +101,11 @@ where
                 continue;
             }
             () = sleep_until_opt(closing) => break,
+            () = tokio::time::sleep_until(last_rx + LIVENESS_TIMEOUT), if closing.is_none() => {
+                // No drain: a peer that answers nothing will not answer our close either.
+                half_open = true;
+                break;
+            }
             () = tokio::time::sleep_until(hello_deadline), if conn.joined.is_none() && closing.is_none() => {
                 conn.refuse(ErrorCode::NotJoined, "no hello within 10 s".into()).await;
                 conn.close(CLOSE_POLICY, "no hello").await;
@@ -103,8 +123,16 @@ where
                 break;
             }
             Some(Ok(Message::Close(_))) => break,
-            Some(Ok(_)) if closing.is_some() => continue,
-            Some(Ok(frame)) => frame,
+            Some(Ok(frame)) => {
+                last_rx = Instant::now();
+                if let Some((client_id, _)) = conn.joined {
+                    hub.seen(client_id);
+                }
+                if closing.is_some() {
+                    continue;
+                }
+                frame
+            }
         };
         if !conn.bucket.take(Instant::now()) {
             let message = format!(
@@ -123,23 +151,60 @@ where
                 conn.refuse(ErrorCode::BinaryUnsupported, message).await;
                 Flow::Continue
             }
-            // tungstenite answers pings itself; Close was handled above.
+            // tungstenite answers pings itself; a pong only proves liveness (above); Close was
+            // handled above.
             Message::Ping(_) | Message::Pong(_) | Message::Close(_) => Flow::Continue,
         };
         if matches!(flow, Flow::Stop) {
             closing = Some(Instant::now() + CLOSE_DRAIN);
         }
     }
+    if half_open {
+        // Best effort and never waiting: the writer may be stuck on the dead socket.
+        let _ = conn.tx.try_send(Outgoing::Close {
+            code: CLOSE_POLICY,
+            reason: "no answer to pings".into(),
+        });
+    }
     if let Some((client_id, role)) = conn.joined {
-        hub.leave(client_id);
-        hub.log(
-            LogLevel::Info,
-            format!("client {client_id} ({}) disconnected", role_name(role)),
-        );
+        if let Some(next) = hub.leave(client_id) {
+            hub.log(
+                LogLevel::Warn,
+                format!(
+                    "client {next} (participant) now presents the stimuli in place of client \
+                     {client_id}"
+                ),
+            );
+        }
+        if half_open {
+            hub.log(
+                LogLevel::Warn,
+                format!(
+                    "client {client_id} ({}) lost: nothing received for {} s (no answer to \
+                     pings); closed as half-open",
+                    role_name(role),
+                    LIVENESS_TIMEOUT.as_secs()
+                ),
+            );
+        } else {
+            hub.log(
+                LogLevel::Info,
+                format!("client {client_id} ({}) disconnected", role_name(role)),
+            );
+        }
+    } else if half_open {
+        tracing::debug!(peer = %conn.peer, "unjoined connection silent; closed as half-open");
     }
     drop(conn);
-    // The writer ends when every outbox sender is gone (ours just now, the hub's in `leave`).
-    let _ = writer.await;
+    // The writer ends when every outbox sender is gone (ours just now, the hub's in `leave`),
+    // unless a send is stuck on a socket the peer no longer reads: then it is cut off.
+    if tokio::time::timeout(CLOSE_DRAIN, &mut writer)
+        .await
+        .is_err()
+    {
+        writer.abort();
+        let _ = writer.await;
+    }
 }
 
 enum Flow {
@@ -321,9 +386,6 @@ impl Conn {
     }
 
     async fn on_text(&mut self, text: &str, t_rx_us: i64) -> Flow {
-        if let Some((client_id, _)) = self.joined {
-            self.hub.seen(client_id);
-        }
         let msg = match decode_client(text) {
             Ok(msg) => bounded(msg),
             Err(e) => {
@@ -364,13 +426,28 @@ impl Conn {
     }
 
     async fn on_hello(&mut self, role: Role, token: Option<String>, client_name: String) -> Flow {
-        if role == Role::Experimenter && !token.is_some_and(|t| self.hub.token_matches(&t)) {
+        if role == Role::Experimenter
+            && !token.as_deref().is_some_and(|t| self.hub.token_matches(t))
+        {
             self.refuse(
                 ErrorCode::Unauthorized,
                 "experimenter token missing or wrong".into(),
             )
             .await;
             self.close(CLOSE_POLICY, "unauthorized").await;
+            return Flow::Stop;
+        }
+        // The participant role belongs to the page opened with the participant URL (its
+        // pairing code), not to any socket that says hello.
+        if role == Role::Participant && !self.hub.pairing_matches(token.as_deref()) {
+            self.refuse(
+                ErrorCode::Unauthorized,
+                "participant pairing code missing or wrong: open the participant URL that \
+                 `noir serve` printed (the dashboard shows it too)"
+                    .into(),
+            )
+            .await;
+            self.close(CLOSE_POLICY, "not paired").await;
             return Flow::Stop;
         }
         let (client_id, status) = self.hub.join(role, client_name.clone(), self.tx.clone());
@@ -396,11 +473,61 @@ impl Conn {
         // Privacy: the address stays out of the dashboard's log and the recording (labs follow
         // their IRB protocol); the server's own debug log has it.
         tracing::debug!(peer = %self.peer, client_id, "joined");
+        let presents = match role {
+            Role::Participant if self.presents(client_id) => ", presenting the stimuli",
+            Role::Participant => {
+                ", a second participant page: it is shown the stimuli but its reports do not \
+                 count"
+            }
+            Role::Experimenter => "",
+        };
+        let level = if presents.starts_with(", a second") {
+            LogLevel::Warn
+        } else {
+            LogLevel::Info
+        };
         self.hub.log(
-            LogLevel::Info,
-            format!("{} joined as {client_name:?}", self.who()),
+            level,
+            format!("{} joined as {client_name:?}{presents}", self.who()),
         );
+        if role == Role::Experimenter {
+            if let Some(code) = self.hub.pairing_code() {
+                // To this dashboard only (not the shared log): where the participant page is.
+                self.send(ServerMessage::Log {
+                    level: LogLevel::Info,
+                    text: format!(
+                        "participant page: open {PARTICIPANT_PATH}#pair={code} on this server"
+                    ),
+                    t_logged_us: self.hub.now_us(),
+                })
+                .await;
+            }
+        }
         Flow::Continue
+    }
+
+    /// Whether this client is the participant page presenting the stimuli now.
+    fn presents(&self, client_id: ClientId) -> bool {
+        self.hub.presenter() == Some(client_id)
+    }
+
+    /// Refuse a report a second participant page sent that only the presenting page may send
+    /// (it would stop runs, void trials, answer refresh probes or move onsets); `true` when
+    /// refused.
+    async fn refuse_unless_presenting(&mut self, client_id: ClientId, kind: &str) -> bool {
+        if self.presents(client_id) {
+            return false;
+        }
+        let presenter = match self.hub.presenter() {
+            Some(id) => format!("client {id}"),
+            None => "none now".to_owned(),
+        };
+        let message = format!(
+            "{kind} ignored: only the participant page presenting the stimuli ({presenter}) \
+             may send it"
+        );
+        self.refuse(ErrorCode::NotPresenting, message).await;
+        true
     }
 
     async fn on_joined(
@@ -457,7 +584,10 @@ impl Conn {
                     format!("{}: key {key:?} at t={t_server_us} µs", self.who()),
                 );
                 // Escape on the participant page is the participant's own stop.
-                if role == Role::Participant && key == "Escape" {
+                if role == Role::Participant
+                    && key == "Escape"
+                    && !self.refuse_unless_presenting(client_id, "Escape").await
+                {
                     self.stimulus
                         .stop(&format!("{} pressed Escape", self.who()));
                 }
@@ -510,6 +640,11 @@ impl Conn {
                     ),
                 );
             }
+            ClientMessage::ScreenShown { .. }
+            | ClientMessage::RefreshMeasured { .. }
+            | ClientMessage::FrameLog { .. }
+            | ClientMessage::TrialInvalidated { .. }
+                if self.refuse_unless_presenting(client_id, msg.kind()).await => {}
             ClientMessage::SceneLoaded { scene_id, error } => {
                 self.stimulus
                     .on_scene_loaded(&self.who(), client_id, scene_id, error);
@@ -601,6 +736,8 @@ async fn write_loop<S>(
     let mut last_dashboard = Instant::now();
     let mut tick = tokio::time::interval(DASHBOARD_MAX_INTERVAL);
     tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    let mut ping = tokio::time::interval(PING_INTERVAL);
+    ping.set_missed_tick_behavior(MissedTickBehavior::Delay);
     // Who this connection is, from the welcome it sends (for the observer).
     let mut who: Option<(ClientId, Role)> = None;
     loop {
@@ -673,6 +810,14 @@ async fn write_loop<S>(
                 dashboard_due.get_or_insert_with(Instant::now);
                 continue;
             }
+            _ = ping.tick() => {
+                // The reader measures the answer (any frame counts); not shown to the observer.
+                if let Err(e) = sink.send(Message::Ping(axum::body::Bytes::new())).await {
+                    tracing::debug!("websocket write ended: {e}");
+                    return;
+                }
+                continue;
+            }
         };
         if let ServerMessage::Welcome {
             client_id, role, ..
@@ -738,6 +883,30 @@ mod tests {
 
     use super::*;
 
+    /// The server's side of an in-memory peer that answers pings at once, as browsers do
+    /// (weakly held, so dropping the test's sender still ends the stream).
+    fn answering_sink(
+        to_client: mpsc::Sender<Message>,
+        to_server: &mpsc::Sender<Message>,
+    ) -> impl Sink<Message, Error = &'static str> + Unpin + Send + 'static {
+        let pong_to = to_server.downgrade();
+        Box::pin(sink::unfold(
+            (to_client, pong_to),
+            |(tx, pong_to), msg: Message| async move {
+                if let Message::Ping(data) = msg {
+                    if let Some(back) = pong_to.upgrade() {
+                        let _ = back.send(Message::Pong(data)).await;
+                    }
+                    return Ok((tx, pong_to));
+                }
+                tx.send(msg)
+                    .await
+                    .map(|()| (tx, pong_to))
+                    .map_err(|_| "client gone")
+            },
+        ))
+    }
+
     /// A connection over in-memory channels instead of a socket.
     fn in_memory(
         hub: Arc<Hub>,
@@ -746,16 +915,24 @@ mod tests {
         mpsc::Receiver<Message>,
         tokio::task::JoinHandle<()>,
     ) {
+        let config = crate::Config::embedded().unwrap();
+        in_memory_on(Stimulus::new(hub, &config.stimulus))
+    }
+
+    /// [`in_memory`] on a given stimulus controller (several connections on one server).
+    fn in_memory_on(
+        stimulus: Arc<Stimulus>,
+    ) -> (
+        mpsc::Sender<Message>,
+        mpsc::Receiver<Message>,
+        tokio::task::JoinHandle<()>,
+    ) {
         let (to_server, from_client) = mpsc::channel::<Message>(16);
         let (to_client, from_server) = mpsc::channel::<Message>(16);
-        let sink = Box::pin(sink::unfold(to_client, |tx, msg: Message| async move {
-            tx.send(msg).await.map(|()| tx).map_err(|_| "client gone")
-        }));
+        let sink = answering_sink(to_client, &to_server);
         let stream = Box::pin(stream::unfold(from_client, |mut rx| async move {
             rx.recv().await.map(|m| (Ok::<_, Infallible>(m), rx))
         }));
-        let config = crate::Config::embedded().unwrap();
-        let stimulus = Stimulus::new(hub, &config.stimulus);
         let task = tokio::spawn(run_connection(stimulus, sink, stream, "in-memory".into()));
         (to_server, from_server, task)
     }
@@ -953,9 +1130,7 @@ mod tests {
         let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
         let (to_server, from_client) = mpsc::channel::<Message>(16);
         let (to_client, mut from_server) = mpsc::channel::<Message>(16);
-        let sink = Box::pin(sink::unfold(to_client, |tx, msg: Message| async move {
-            tx.send(msg).await.map(|()| tx).map_err(|_| "client gone")
-        }));
+        let sink = answering_sink(to_client, &to_server);
         let stream = Box::pin(stream::unfold(from_client, |mut rx| async move {
             rx.recv().await.map(|m| (Ok::<_, Infallible>(m), rx))
         }));
@@ -1133,6 +1308,334 @@ mod tests {
         );
         drop(tx);
         task.await.unwrap();
+    }
+
+    fn participant_hello(name: &str) -> Message {
+        text(ClientMessage::Hello {
+            role: Role::Participant,
+            token: None,
+            client_name: name.into(),
+        })
+    }
+
+    #[tokio::test]
+    async fn a_silent_peer_is_dropped_as_half_open_and_leaves_the_hub() {
+        let hub = Arc::new(Hub::new("0123456789abcdef".into(), 1000, "run".into()));
+        let config = crate::Config::embedded().unwrap();
+        let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
+        let (to_server, from_client) = mpsc::channel::<Message>(16);
+        // A peer that neither answers pings nor reads: the server's writes pile up unread.
+        let (to_client, mut from_server) = mpsc::channel::<Message>(4);
+        let sink = Box::pin(sink::unfold(to_client, |tx, msg: Message| async move {
+            tx.send(msg).await.map(|()| tx).map_err(|_| "client gone")
+        }));
+        let stream = Box::pin(stream::unfold(from_client, |mut rx| async move {
+            rx.recv().await.map(|m| (Ok::<_, Infallible>(m), rx))
+        }));
+        let mut task = tokio::spawn(run_connection(stimulus, sink, stream, "silent".into()));
+        to_server.send(participant_hello("silent")).await.unwrap();
+        assert!(matches!(
+            next_event(&mut from_server).await.msg,
+            ServerMessage::Welcome { .. }
+        ));
+        assert_eq!(hub.participant_ids().len(), 1);
+        let silent_from = std::time::Instant::now();
+        // The test's sender stays alive: to the server the socket is open, only silent.
+        let ended = tokio::time::timeout(Duration::from_secs(10), &mut task).await;
+        let took = silent_from.elapsed();
+        assert!(ended.is_ok(), "a silent peer kept its connection for 10 s");
+        assert!(
+            took >= LIVENESS_TIMEOUT,
+            "dropped after {took:?}, before the timeout"
+        );
+        eprintln!("silent peer dropped {took:?} after its last frame");
+        assert!(hub.participant_ids().is_empty());
+        assert_eq!(hub.active_connections(), 0);
+        let (backlog, _) = hub.subscribe_log();
+        assert!(
+            backlog
+                .iter()
+                .any(|l| l.level == LogLevel::Warn && l.text.contains("closed as half-open")),
+            "no half-open warning"
+        );
+        drop(to_server);
+    }
+
+    #[tokio::test]
+    async fn a_peer_that_answers_pings_outlives_the_timeout() {
+        let hub = Arc::new(Hub::new("0123456789abcdef".into(), 1000, "run".into()));
+        let (tx, mut rx, task) = in_memory(Arc::clone(&hub));
+        tx.send(participant_hello("quiet but alive")).await.unwrap();
+        // Read what comes (pings are answered by the peer's sink), send nothing ourselves.
+        let until = Instant::now() + LIVENESS_TIMEOUT + Duration::from_millis(1500);
+        while tokio::time::timeout_at(until, rx.recv()).await.is_ok() {}
+        assert_eq!(
+            hub.participant_ids().len(),
+            1,
+            "dropped while answering pings"
+        );
+        tx.send(text(ClientMessage::ClockPing {
+            seq: 3,
+            t_client_tx_us: 1,
+        }))
+        .await
+        .unwrap();
+        loop {
+            if let ServerMessage::ClockPong { seq: 3, .. } = next_event(&mut rx).await.msg {
+                break;
+            }
+        }
+        drop(tx);
+        task.await.unwrap();
+    }
+
+    /// Every server message a connection receives, read as it comes (so its outbox never
+    /// fills), on a channel.
+    fn read_all(mut rx: mpsc::Receiver<Message>) -> mpsc::UnboundedReceiver<ServerMessage> {
+        let (tx, seen) = mpsc::unbounded_channel();
+        tokio::spawn(async move {
+            while let Some(m) = rx.recv().await {
+                if let Message::Text(t) = m {
+                    if let Ok(e) = decode_server(t.as_str()) {
+                        let _ = tx.send(e.msg);
+                    }
+                }
+            }
+        });
+        seen
+    }
+
+    /// The messages up to the first `want` matches (included); panics after 10 s.
+    async fn until(
+        seen: &mut mpsc::UnboundedReceiver<ServerMessage>,
+        want: impl Fn(&ServerMessage) -> bool,
+    ) -> Vec<ServerMessage> {
+        let mut got = Vec::new();
+        loop {
+            match tokio::time::timeout(Duration::from_secs(10), seen.recv()).await {
+                Ok(Some(m)) => {
+                    let done = want(&m);
+                    got.push(m);
+                    if done {
+                        return got;
+                    }
+                }
+                other => panic!("not received in 10 s: {other:?}; got {got:?}"),
+            }
+        }
+    }
+
+    fn paired_hello(name: &str, code: Option<&str>) -> Message {
+        text(ClientMessage::Hello {
+            role: Role::Participant,
+            token: code.map(str::to_owned),
+            client_name: name.into(),
+        })
+    }
+
+    #[tokio::test]
+    async fn a_participant_hello_without_the_pairing_code_is_refused_and_closed() {
+        let hub = Arc::new(
+            Hub::new("0123456789abcdef".into(), 1000, "run".into())
+                .with_pairing_code(Some("pair-code-1".into())),
+        );
+        for code in [None, Some("pair-code-2"), Some("")] {
+            let (tx, mut rx, task) = in_memory(Arc::clone(&hub));
+            tx.send(paired_hello("unpaired", code)).await.unwrap();
+            let ServerMessage::Error { code: err, message } = next_event(&mut rx).await.msg else {
+                panic!("no error for a hello with {code:?}");
+            };
+            assert_eq!(err, ErrorCode::Unauthorized, "{message}");
+            assert!(message.contains("pairing code"), "{message}");
+            assert!(
+                matches!(rx.recv().await, Some(Message::Close(Some(f))) if f.code == CLOSE_POLICY)
+            );
+            drop(tx);
+            task.await.unwrap();
+        }
+        assert!(hub.participant_ids().is_empty(), "an unpaired page joined");
+        let (tx, mut rx, task) = in_memory(Arc::clone(&hub));
+        tx.send(paired_hello("paired", Some("pair-code-1")))
+            .await
+            .unwrap();
+        assert!(matches!(
+            next_event(&mut rx).await.msg,
+            ServerMessage::Welcome { .. }
+        ));
+        assert_eq!(hub.presenter(), hub.participant_ids().first().copied());
+        drop(tx);
+        task.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn a_second_participant_page_cannot_stop_void_answer_probes_or_move_onsets() {
+        use noir_protocol::stimulus::{FrameRecord, RefreshReport};
+        let code = Some("pair-code-1");
+        let hub = Arc::new(
+            Hub::new("0123456789abcdef".into(), 1000, "run".into())
+                .with_pairing_code(code.map(str::to_owned)),
+        );
+        let config = crate::Config::embedded().unwrap();
+        let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
+        let (a_tx, a_rx, a_task) = in_memory_on(Arc::clone(&stimulus));
+        let mut a = read_all(a_rx);
+        a_tx.send(paired_hello("presenting", code)).await.unwrap();
+        until(&mut a, |m| matches!(m, ServerMessage::Welcome { .. })).await;
+        let (b_tx, b_rx, b_task) = in_memory_on(Arc::clone(&stimulus));
+        let mut b = read_all(b_rx);
+        b_tx.send(paired_hello("second tab", code)).await.unwrap();
+        let b_id = match until(&mut b, |m| matches!(m, ServerMessage::Welcome { .. }))
+            .await
+            .pop()
+        {
+            Some(ServerMessage::Welcome { client_id, .. }) => client_id,
+            other => panic!("{other:?}"),
+        };
+        let a_id = hub.presenter().unwrap();
+        assert_ne!(a_id, b_id);
+
+        stimulus.control("test", ControlCommand::AcknowledgePhotosensitivity);
+        let run_id = stimulus
+            .start_sequence(
+                "test",
+                crate::stimulus::RunKind::Session {
+                    what: "confirm".into(),
+                },
+                &noir_stimulus::schedule::confirm_prompt(3),
+            )
+            .unwrap();
+        // The prompt's first timed screen, as both pages are sent it.
+        let shown = until(&mut b, |m| {
+            matches!(
+                m,
+                ServerMessage::ShowScreen {
+                    at_server_us: Some(_),
+                    ..
+                }
+            )
+        })
+        .await;
+        let Some(ServerMessage::ShowScreen {
+            seq,
+            at_server_us: Some(at_us),
+            ..
+        }) = shown.last().cloned()
+        else {
+            panic!("no timed screen");
+        };
+        let refused = [
+            ClientMessage::KeyPressed {
+                key: "Escape".into(),
+                t_server_us: at_us,
+            },
+            ClientMessage::TrialInvalidated {
+                screen_seq: seq,
+                reason: "second tab hidden".into(),
+                t_server_us: at_us,
+            },
+            ClientMessage::ScreenShown {
+                seq,
+                frame_index: 1,
+                t_shown_server_us: at_us + 500_000,
+            },
+            ClientMessage::RefreshMeasured {
+                seq: Some(seq),
+                report: RefreshReport {
+                    refresh_hz: 60.0,
+                    period_us: 16_666.7,
+                    n_intervals: 59,
+                    n_dropped: 0,
+                    jitter_us: 10.0,
+                },
+            },
+            ClientMessage::FrameLog {
+                screen_seq: seq,
+                frames: vec![FrameRecord {
+                    index: 1,
+                    t_present_server_us: at_us + 500_000,
+                    n_missed_before: 0,
+                    intensities: Vec::new(),
+                }],
+            },
+        ];
+        let n_refused = refused.len();
+        for msg in refused {
+            b_tx.send(text(msg)).await.unwrap();
+        }
+        b_tx.send(text(ClientMessage::ClockPing {
+            seq: 5,
+            t_client_tx_us: 1,
+        }))
+        .await
+        .unwrap();
+        let answers = until(&mut b, |m| {
+            matches!(m, ServerMessage::ClockPong { seq: 5, .. })
+        })
+        .await;
+        let not_presenting: Vec<&str> = answers
+            .iter()
+            .filter_map(|m| match m {
+                ServerMessage::Error {
+                    code: ErrorCode::NotPresenting,
+                    message,
+                } => Some(message.as_str()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(not_presenting.len(), n_refused, "{not_presenting:?}");
+        assert!(
+            not_presenting[0].contains("Escape ignored"),
+            "{not_presenting:?}"
+        );
+        // Nothing it sent counted: the run goes on, no window is void, no onset or frame or
+        // refresh of its is on record.
+        assert!(
+            stimulus.running().is_some(),
+            "the second page stopped the run"
+        );
+        stimulus.with_log(|l| {
+            assert!(l.invalidated.iter().next().is_none());
+            assert!(
+                l.runs
+                    .iter()
+                    .all(|r| r.windows.iter().all(|w| w.invalidated.is_none()))
+            );
+            assert!(l.shown.iter().all(|s| s.client_id != b_id));
+            assert!(l.refresh.iter().all(|r| r.client_id != b_id));
+            assert!(!l.frames.contains_key(&b_id));
+        });
+        let (backlog, _) = hub.subscribe_log();
+        assert!(backlog.iter().any(|l| l.text.contains("refused a frame")
+            && l.text.contains("only the participant page presenting")));
+
+        // The presenting page's report counts.
+        a_tx.send(text(ClientMessage::ScreenShown {
+            seq,
+            frame_index: 1,
+            t_shown_server_us: at_us,
+        }))
+        .await
+        .unwrap();
+        a_tx.send(text(ClientMessage::ClockPing {
+            seq: 6,
+            t_client_tx_us: 1,
+        }))
+        .await
+        .unwrap();
+        until(&mut a, |m| {
+            matches!(m, ServerMessage::ClockPong { seq: 6, .. })
+        })
+        .await;
+        assert!(stimulus.with_log(|l| l.shown.iter().any(|s| s.client_id == a_id && s.seq == seq)));
+
+        // When the presenting page goes, the page still connected takes over.
+        drop(a_tx);
+        a_task.await.unwrap();
+        assert_eq!(hub.presenter(), Some(b_id));
+        let _ = stimulus.end_sequence(run_id, "test over");
+        drop(b_tx);
+        b_task.await.unwrap();
+        assert_eq!(hub.presenter(), None);
     }
 
     #[test]

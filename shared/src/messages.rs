@@ -360,12 +360,18 @@ pub enum ErrorCode {
     NotJoined,
     /// A second `hello` on a joined connection.
     AlreadyJoined,
-    /// Experimenter `hello` with a missing or wrong token; the connection is then closed.
+    /// Experimenter `hello` with a missing or wrong token, or (when the server pairs its
+    /// participant page) a participant `hello` with a missing or wrong pairing code; the
+    /// connection is then closed.
     Unauthorized,
     /// A participant sent a control message.
     PermissionDenied,
     /// More frames than a connection may send (`ws::MAX_FRAMES_PER_S`); the frame was dropped.
     RateLimited,
+    /// A report only the participant page presenting the stimuli may send (Escape, a voided
+    /// trial, a refresh measurement, a screen shown, a frame log) came from a second
+    /// participant page; it was ignored.
+    NotPresenting,
 }
 
 /// Severity of a dashboard log line.

@@ -413,7 +413,7 @@ async fn session(
     // still written.
     let _signals = stop_on_signals(Arc::clone(&hub));
     let deadline = tokio::time::Instant::now() + opts.page_timeout;
-    while hub.participant_ids().is_empty() {
+    while hub.presenter().is_none() {
         if tokio::time::Instant::now() > deadline {
             return Err(DemoError::NoPage(opts.page_timeout));
         }

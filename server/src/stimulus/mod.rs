@@ -533,7 +533,7 @@ impl Stimulus {
             self.refuse(who, what, &why);
             return Err(why);
         }
-        if self.hub.participant_ids().is_empty() {
+        if self.hub.presenter().is_none() {
             drop(inner);
             let why = "no participant page is connected".to_owned();
             self.refuse(who, what, &why);
@@ -768,7 +768,8 @@ impl Stimulus {
         let what = "start_flicker";
         let mut inner = self.lock();
         let checked = self.check_can_show(&inner).and_then(|()| {
-            let participants = self.hub.participant_ids();
+            // Only the presenting page answers the probe (a second page's answer is refused).
+            let participants: Vec<ClientId> = self.hub.presenter().into_iter().collect();
             if participants.is_empty() {
                 return Err("no participant page is connected".to_owned());
             }

@@ -21,6 +21,8 @@ use noir_stimulus::modulation;
 use tokio_tungstenite::tungstenite::Message;
 
 pub const TOKEN: &str = "serve-test-token-0123456789abcdef";
+/// The participant pairing code the test config sets; [`Ws::join`] says it for participants.
+pub const PAIR_CODE: &str = "serve-test-pair";
 
 /// The repository root.
 pub fn repo() -> PathBuf {
@@ -58,7 +60,7 @@ impl Serve {
         std::fs::write(
             &config,
             format!(
-                "[server]\nport = 0\nstatic_dir = {static_dir:?}\nexperimenter_token = \"{TOKEN}\"\n\n{extra_toml}\n"
+                "[server]\nport = 0\nstatic_dir = {static_dir:?}\nexperimenter_token = \"{TOKEN}\"\nparticipant_pairing_code = \"{PAIR_CODE}\"\n\n{extra_toml}\n"
             ),
         )
         .unwrap();
@@ -167,23 +169,49 @@ impl Drop for Serve {
     }
 }
 
-/// A websocket client speaking the protocol.
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A websocket client speaking the protocol. A background task reads the socket all the time
+/// (as a browser does), so the server's pings are answered while the test is busy elsewhere.
 pub struct Ws {
-    socket: tokio_tungstenite::WebSocketStream<
-        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
-    >,
+    sink: futures_util::stream::SplitSink<Socket, Message>,
+    frames: tokio::sync::mpsc::UnboundedReceiver<Message>,
+    reader: tokio::task::JoinHandle<()>,
     /// The newest server stamp seen, and when it arrived: the server clock, estimated.
     last_stamp: Option<(i64, Instant)>,
     pub client_id: u64,
 }
 
+impl Drop for Ws {
+    fn drop(&mut self) {
+        self.reader.abort();
+    }
+}
+
 impl Ws {
+    /// Connect and say hello; a participant without a `token` says [`PAIR_CODE`].
     pub async fn join(url: &str, role: Role, token: Option<&str>) -> Self {
         let (socket, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+        let (sink, mut stream) = socket.split();
+        let (tx, frames) = tokio::sync::mpsc::unbounded_channel();
+        let reader = tokio::spawn(async move {
+            while let Some(Ok(frame)) = stream.next().await {
+                if tx.send(frame).is_err() {
+                    return;
+                }
+            }
+        });
         let mut ws = Self {
-            socket,
+            sink,
+            frames,
+            reader,
             last_stamp: None,
             client_id: 0,
+        };
+        let token = match (role, token) {
+            (Role::Participant, None) => Some(PAIR_CODE),
+            (_, token) => token,
         };
         ws.send(ClientMessage::Hello {
             role,
@@ -202,7 +230,7 @@ impl Ws {
 
     pub async fn send(&mut self, msg: ClientMessage) {
         let text = serde_json::to_string(&ClientEnvelope::new(msg)).unwrap();
-        self.socket.send(Message::text(text)).await.unwrap();
+        self.sink.send(Message::text(text)).await.unwrap();
     }
 
     pub async fn control(&mut self, command: noir_protocol::ControlCommand) {
@@ -218,11 +246,10 @@ impl Ws {
     pub async fn recv_until(&mut self, want: impl Fn(&ServerMessage) -> bool) -> ServerEvent {
         let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
         loop {
-            let frame = tokio::time::timeout_at(deadline, self.socket.next())
+            let frame = tokio::time::timeout_at(deadline, self.frames.recv())
                 .await
                 .expect("the expected frame within 10 s")
-                .expect("the socket open")
-                .unwrap();
+                .expect("the socket open");
             if let Message::Text(text) = frame {
                 let event = noir_protocol::decode_server(text.as_str()).unwrap();
                 self.last_stamp = Some((event.t_server_us, Instant::now()));

@@ -37,11 +37,12 @@ impl Runner {
                 crate::ws::clip_client_text(why)
             ));
         }
-        let participants = self.ctx.hub.participant_ids();
+        // Only the presenting page's acknowledgement counts (a second page's is refused anyway).
+        let presenter = self.ctx.hub.presenter();
         let acknowledged: Vec<ClientId> = self.ctx.stimulus.with_log(|l| {
             l.shown
                 .iter()
-                .filter(|s| s.seq == window.cue_seq && participants.contains(&s.client_id))
+                .filter(|s| s.seq == window.cue_seq && Some(s.client_id) == presenter)
                 .map(|s| s.client_id)
                 .collect()
         });

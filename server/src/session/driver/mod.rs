@@ -464,9 +464,10 @@ impl Runner {
     }
 
     /// What the person's control of the robot needs and lacks now, pause or not: the
-    /// participant page, fresh EEG, (when configured) an experimenter dashboard.
+    /// participant page that presents the stimuli, fresh EEG, (when configured) an experimenter
+    /// dashboard.
     fn lost(&self) -> Option<String> {
-        if self.ctx.hub.participant_ids().is_empty() {
+        if self.ctx.hub.presenter().is_none() {
             return Some("the participant page".into());
         }
         let fresh = self
