@@ -80,8 +80,10 @@ struct PageReport {
 
 async fn run_pattern(b: &Browser, server: &TestServer, mode: &str) -> (Probe, PageLog, PageReport) {
     let url = format!(
-        "http://{}/participant?pattern=flicker&freqs=6,7.5,8.57,10&mode={mode}&seconds=10",
-        server.addr()
+        "http://{}/participant?pattern=flicker&freqs=6,7.5,8.57,10&mode={mode}&seconds=10\
+         #pair={}",
+        server.addr(),
+        noir_e2e::TEST_PAIR_CODE
     );
     b.client.goto(&url).await.unwrap();
     b.wait_for(

@@ -26,7 +26,8 @@ pub const MAX_QUEUED: usize = 256;
 #[derive(Debug, Clone)]
 pub struct LinkConfig {
     pub role: Role,
-    /// Experimenter token; `None` for participants.
+    /// The role's credential in `hello`: the experimenter token, or the participant URL's
+    /// pairing code.
     pub token: Option<String>,
     /// Shown on the dashboard.
     pub client_name: String,

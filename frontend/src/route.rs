@@ -1,4 +1,5 @@
-//! What the page's URL means: which page to mount, the experimenter token, the websocket URL.
+//! What the page's URL means: which page to mount, the experimenter token, the participant
+//! pairing code, the websocket URL.
 
 /// The two pages the one `index.html` can become.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,13 +32,24 @@ impl Page {
 /// The `token` parameter of a URL fragment such as `#token=abc` (with or without the `#`, among
 /// other `&`-separated parameters, percent-encoded or not).
 pub fn token_from_fragment(fragment: &str) -> Option<String> {
+    param_from_fragment(fragment, "token")
+}
+
+/// The `pair` parameter of the participant URL's fragment (`#pair=CODE`): the code that makes
+/// this page the participant page the server follows.
+pub fn pair_from_fragment(fragment: &str) -> Option<String> {
+    param_from_fragment(fragment, "pair")
+}
+
+/// The non-empty value of `key` in a fragment of `&`-separated `key=value` parameters.
+fn param_from_fragment(fragment: &str, key: &str) -> Option<String> {
     let fragment = fragment.strip_prefix('#').unwrap_or(fragment);
     fragment
         .split('&')
         .filter_map(|pair| pair.split_once('='))
-        .find(|(key, _)| *key == "token")
+        .find(|(k, _)| *k == key)
         .map(|(_, value)| percent_decode(value))
-        .filter(|token| !token.is_empty())
+        .filter(|value| !value.is_empty())
 }
 
 /// Decode `%XX` escapes (and `+` as space); malformed escapes are kept as they are.
@@ -204,6 +216,8 @@ mod tests {
         assert_eq!(token_from_fragment("#token="), None);
         assert_eq!(token_from_fragment(""), None);
         assert_eq!(token_from_fragment("#tokens=abc"), None);
+        assert_eq!(pair_from_fragment("#pair=c0de").as_deref(), Some("c0de"));
+        assert_eq!(pair_from_fragment("#token=abc"), None);
     }
 
     #[test]

@@ -26,7 +26,7 @@ use crate::link::{ClientFrame, LinkConfig, Report};
 use crate::present::{PATTERN_SCENE_ID, Presenter};
 use crate::render::scene::{CursorOverlay, Layer, MAX_TARGETS, Scene, Srgb};
 use crate::render::{FrameOutcome, Renderer};
-use crate::route::PatternSpec;
+use crate::route::{self, PatternSpec};
 use crate::ws::WsClient;
 
 /// How often frame statistics go to the server.
@@ -138,10 +138,17 @@ pub fn ParticipantPage() -> impl IntoView {
     } else {
         "participant page"
     };
+    // The pairing code of the participant URL: without it the server refuses this page.
+    let pair = browser::window()
+        .and_then(|w| w.location().hash().ok())
+        .and_then(|hash| route::pair_from_fragment(&hash));
+    if pair.is_none() {
+        browser::warn("no #pair=… in the URL; the server refuses an unpaired participant page");
+    }
     let client = WsClient::connect(
         LinkConfig::new(
             Role::Participant,
-            None,
+            pair,
             name,
             browser::clock_resolution_us(),
         ),
