@@ -1341,15 +1341,29 @@ mod tests {
         assert_eq!(hub.participant_ids().len(), 1);
         let silent_from = std::time::Instant::now();
         // The test's sender stays alive: to the server the socket is open, only silent.
-        let ended = tokio::time::timeout(Duration::from_secs(10), &mut task).await;
-        let took = silent_from.elapsed();
-        assert!(ended.is_ok(), "a silent peer kept its connection for 10 s");
+        while hub.presenter().is_some() {
+            assert!(
+                silent_from.elapsed() < Duration::from_secs(10),
+                "a silent peer kept its place for 10 s"
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let left = silent_from.elapsed();
         assert!(
-            took >= LIVENESS_TIMEOUT,
-            "dropped after {took:?}, before the timeout"
+            left >= LIVENESS_TIMEOUT,
+            "left after {left:?}, before the timeout"
         );
-        eprintln!("silent peer dropped {took:?} after its last frame");
         assert!(hub.participant_ids().is_empty());
+        // The task ends too, its writer (stuck on the unread channel) cut off after the drain.
+        let ended = tokio::time::timeout(Duration::from_secs(10), &mut task).await;
+        assert!(
+            ended.is_ok(),
+            "the connection task outlived its peer by 10 s"
+        );
+        eprintln!(
+            "silent peer left the hub {left:?} after its last frame; its task ended after {:?}",
+            silent_from.elapsed()
+        );
         assert_eq!(hub.active_connections(), 0);
         let (backlog, _) = hub.subscribe_log();
         assert!(
