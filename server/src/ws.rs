@@ -10,9 +10,12 @@
 //! (browsers answer on their own), and a connection from which nothing (a pong or any frame)
 //! arrived for [`LIVENESS_TIMEOUT`] is half-open (a cable pulled, a laptop asleep, a proxy that
 //! stopped forwarding): it is ended at once and leaves the hub exactly as a closed one does.
+//! So is one that takes nothing we send for as long (its outbox stays full): the reader never
+//! waits on a dead peer forever.
 
 use std::fmt::Display;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use axum::extract::ws::{CloseFrame, Message};
@@ -83,6 +86,7 @@ where
         peer,
         bucket: FrameBucket::new(Instant::now()),
         refusals: RefusalLog::new(Instant::now()),
+        stalled: AtomicBool::new(false),
     };
     let mut shutdown = hub.subscribe_shutdown();
     let hello_deadline = Instant::now() + HELLO_TIMEOUT;
@@ -91,8 +95,12 @@ where
     let mut closing: Option<Instant> = None;
     // When anything last arrived from the peer (a pong counts).
     let mut last_rx = Instant::now();
-    let mut half_open = false;
+    let mut half_open: Option<HalfOpen> = None;
     loop {
+        if conn.stalled.load(Ordering::Relaxed) {
+            half_open = Some(HalfOpen::NotReading);
+            break;
+        }
         let next = tokio::select! {
             biased;
             () = stopping(&mut shutdown), if closing.is_none() => {
@@ -103,7 +111,7 @@ where
             () = sleep_until_opt(closing) => break,
             () = tokio::time::sleep_until(last_rx + LIVENESS_TIMEOUT), if closing.is_none() => {
                 // No drain: a peer that answers nothing will not answer our close either.
-                half_open = true;
+                half_open = Some(HalfOpen::Silent);
                 break;
             }
             () = tokio::time::sleep_until(hello_deadline), if conn.joined.is_none() && closing.is_none() => {
@@ -159,7 +167,7 @@ where
             closing = Some(Instant::now() + CLOSE_DRAIN);
         }
     }
-    if half_open {
+    if half_open.is_some() {
         // Best effort and never waiting: the writer may be stuck on the dead socket.
         let _ = conn.tx.try_send(Outgoing::Close {
             code: CLOSE_POLICY,
@@ -176,14 +184,17 @@ where
                 ),
             );
         }
-        if half_open {
+        if let Some(why) = half_open {
+            let why = match why {
+                HalfOpen::Silent => "nothing received for {} s (no answer to pings)",
+                HalfOpen::NotReading => "it took nothing sent to it for {} s",
+            };
             hub.log(
                 LogLevel::Warn,
                 format!(
-                    "client {client_id} ({}) lost: nothing received for {} s (no answer to \
-                     pings); closed as half-open",
+                    "client {client_id} ({}) lost: {}; closed as half-open",
                     role_name(role),
-                    LIVENESS_TIMEOUT.as_secs()
+                    why.replace("{}", &LIVENESS_TIMEOUT.as_secs().to_string())
                 ),
             );
         } else {
@@ -192,7 +203,7 @@ where
                 format!("client {client_id} ({}) disconnected", role_name(role)),
             );
         }
-    } else if half_open {
+    } else if half_open.is_some() {
         tracing::debug!(peer = %conn.peer, "unjoined connection silent; closed as half-open");
     }
     drop(conn);
@@ -210,6 +221,15 @@ where
 enum Flow {
     Continue,
     Stop,
+}
+
+/// Why a connection was taken for half-open.
+#[derive(Debug, Clone, Copy)]
+enum HalfOpen {
+    /// Nothing arrived from the peer for [`LIVENESS_TIMEOUT`].
+    Silent,
+    /// The peer took nothing we sent for [`LIVENESS_TIMEOUT`] (the outbox stayed full).
+    NotReading,
 }
 
 /// `text` as the server keeps a client's text: at most [`MAX_CLIENT_TEXT_BYTES`], cut at a
@@ -280,6 +300,9 @@ struct Conn {
     peer: String,
     bucket: FrameBucket,
     refusals: RefusalLog,
+    /// Set when the outbox stayed full for [`LIVENESS_TIMEOUT`]: the peer takes nothing we
+    /// send (the writer is stuck on its socket), so the reader must not wait on it forever.
+    stalled: AtomicBool,
 }
 
 /// A token bucket over a connection's frames.
@@ -354,18 +377,28 @@ impl Conn {
     }
 
     async fn send(&self, msg: ServerMessage) {
-        // Fails only once the writer has stopped, and then the reader stops next.
-        let _ = self.tx.send(Outgoing::Message(msg)).await;
+        self.queue(Outgoing::Message(msg)).await;
     }
 
     async fn close(&self, code: u16, reason: &str) {
-        let _ = self
-            .tx
-            .send(Outgoing::Close {
-                code,
-                reason: reason.into(),
-            })
-            .await;
+        self.queue(Outgoing::Close {
+            code,
+            reason: reason.into(),
+        })
+        .await;
+    }
+
+    /// Put `out` in the writer's outbox, waiting at most [`LIVENESS_TIMEOUT`] for room; a
+    /// closed outbox (the writer stopped) drops it.
+    async fn queue(&self, out: Outgoing) {
+        if self.stalled.load(Ordering::Relaxed) {
+            return;
+        }
+        if let Err(mpsc::error::SendTimeoutError::Timeout(_)) =
+            self.tx.send_timeout(out, LIVENESS_TIMEOUT).await
+        {
+            self.stalled.store(true, Ordering::Relaxed);
+        }
     }
 
     /// Answer a bad frame: an error on this socket and (a few per window) a warning on the
@@ -460,7 +493,7 @@ impl Conn {
         })
         .await;
         // After the welcome: an experimenter's writer then sends the log backlog and dashboards.
-        let _ = self.tx.send(Outgoing::Joined(role)).await;
+        self.queue(Outgoing::Joined(role)).await;
         if role == Role::Participant {
             if let Some((seq, text)) = status {
                 self.send(ServerMessage::ShowStatus { seq, text }).await;
@@ -1373,6 +1406,57 @@ mod tests {
             "no half-open warning"
         );
         drop(to_server);
+    }
+
+    #[tokio::test]
+    async fn a_peer_that_sends_but_never_reads_is_dropped_as_half_open() {
+        let hub = Arc::new(Hub::new("0123456789abcdef".into(), 1000, "run".into()));
+        let config = crate::Config::embedded().unwrap();
+        let stimulus = Stimulus::new(Arc::clone(&hub), &config.stimulus);
+        let (to_server, from_client) = mpsc::channel::<Message>(16);
+        // The peer's receive side is dead: one frame fits, nothing is ever read.
+        let (to_client, _from_server) = mpsc::channel::<Message>(1);
+        let sink = Box::pin(sink::unfold(to_client, |tx, msg: Message| async move {
+            tx.send(msg).await.map(|()| tx).map_err(|_| "client gone")
+        }));
+        let stream = Box::pin(stream::unfold(from_client, |mut rx| async move {
+            rx.recv().await.map(|m| (Ok::<_, Infallible>(m), rx))
+        }));
+        let mut task = tokio::spawn(run_connection(stimulus, sink, stream, "deaf".into()));
+        to_server.send(participant_hello("deaf")).await.unwrap();
+        while hub.presenter().is_none() {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        // It keeps sending (each clock ping wants a pong it never reads), under the rate limit.
+        let t0 = std::time::Instant::now();
+        let sender = tokio::spawn(async move {
+            for seq in 0.. {
+                let ping = text(ClientMessage::ClockPing {
+                    seq,
+                    t_client_tx_us: 1,
+                });
+                if to_server.send(ping).await.is_err() {
+                    return;
+                }
+                tokio::time::sleep(Duration::from_millis(6)).await;
+            }
+        });
+        let ended = tokio::time::timeout(Duration::from_secs(20), &mut task).await;
+        assert!(
+            ended.is_ok(),
+            "a peer that never reads wedged its connection"
+        );
+        eprintln!("deaf peer's connection ended after {:?}", t0.elapsed());
+        sender.abort();
+        assert!(hub.presenter().is_none());
+        let (backlog, _) = hub.subscribe_log();
+        assert!(
+            backlog
+                .iter()
+                .any(|l| l.text.contains("it took nothing sent to it")),
+            "{:?}",
+            backlog.iter().map(|l| &l.text).collect::<Vec<_>>()
+        );
     }
 
     #[tokio::test]
