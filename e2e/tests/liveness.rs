@@ -48,12 +48,11 @@ async fn a_half_open_participant_socket_is_dropped_and_counts_as_lost() {
             .unwrap()
             .unwrap()
             .unwrap();
-        if let Message::Text(t) = frame {
-            if let ServerMessage::Welcome { client_id, .. } =
+        if let Message::Text(t) = frame
+            && let ServerMessage::Welcome { client_id, .. } =
                 noir_protocol::decode_server(t.as_str()).unwrap().msg
-            {
-                break client_id;
-            }
+        {
+            break client_id;
         }
     };
     let silent_from = Instant::now();

@@ -523,18 +523,18 @@ impl Conn {
             level,
             format!("{} joined as {client_name:?}{presents}", self.who()),
         );
-        if role == Role::Experimenter {
-            if let Some(code) = self.hub.pairing_code() {
-                // To this dashboard only (not the shared log): where the participant page is.
-                self.send(ServerMessage::Log {
-                    level: LogLevel::Info,
-                    text: format!(
-                        "participant page: open {PARTICIPANT_PATH}#pair={code} on this server"
-                    ),
-                    t_logged_us: self.hub.now_us(),
-                })
-                .await;
-            }
+        if role == Role::Experimenter
+            && let Some(code) = self.hub.pairing_code()
+        {
+            // To this dashboard only (not the shared log): where the participant page is.
+            self.send(ServerMessage::Log {
+                level: LogLevel::Info,
+                text: format!(
+                    "participant page: open {PARTICIPANT_PATH}#pair={code} on this server"
+                ),
+                t_logged_us: self.hub.now_us(),
+            })
+            .await;
         }
         Flow::Continue
     }
@@ -1492,10 +1492,10 @@ mod tests {
         let (tx, seen) = mpsc::unbounded_channel();
         tokio::spawn(async move {
             while let Some(m) = rx.recv().await {
-                if let Message::Text(t) = m {
-                    if let Ok(e) = decode_server(t.as_str()) {
-                        let _ = tx.send(e.msg);
-                    }
+                if let Message::Text(t) = m
+                    && let Ok(e) = decode_server(t.as_str())
+                {
+                    let _ = tx.send(e.msg);
                 }
             }
         });
