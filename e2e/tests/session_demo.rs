@@ -106,9 +106,9 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
         clench_during: Some((1, 1.5)),
         page_timeout: Duration::from_secs(60),
     };
-    let outcome = run_demo(quick_config(&models_dir), &opts, |p, e| {
+    let outcome = Box::pin(run_demo(quick_config(&models_dir), &opts, |p, e| {
         eprintln!("participant page {p}, experimenter page {e}");
-    })
+    }))
     .await
     .unwrap();
     assert!(outcome.solved, "not solved: {:?}", outcome.failure);
@@ -238,7 +238,7 @@ async fn the_simulated_participant_solves_wipe_spill_through_the_page() {
     // It chooses its positions as NOIR 2.0 does: 4-class MI in the image plane, then z.
     let mut planar = quick_config(&models_dir);
     planar.session.cursor_mode = CursorMode::Planar;
-    let outcome = run_demo(planar, &opts, |_, _| {}).await.unwrap();
+    let outcome = Box::pin(run_demo(planar, &opts, |_, _| {})).await.unwrap();
     assert!(outcome.solved, "the resumed session: {:?}", outcome.failure);
     let md = std::fs::read_to_string(&outcome.report_md).unwrap();
     assert!(md.contains("Resumed from the journal after step 1"), "{md}");
@@ -421,9 +421,9 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
         } else {
             None
         };
-        let outcome = run_demo(config, &opts, |p, e| {
+        let outcome = Box::pin(run_demo(config, &opts, |p, e| {
             eprintln!("{task}: participant page {p}, experimenter page {e}");
-        })
+        }))
         .await
         .unwrap();
         let md = std::fs::read_to_string(&outcome.report_md).unwrap();

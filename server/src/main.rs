@@ -742,7 +742,7 @@ fn robot_sim(
         let make = || Ok(noir_server::tasks::tasks_check::simulator(&task)?);
         if middleware == MiddlewareArg::Ros2 {
             anyhow::ensure!(!own_roscore, "--roscore is for --middleware ros1 (ROS 2 has no master)");
-            let robot = stand_in::start_ros2(make, &config.robot.ros)?;
+            let robot = stand_in::start_ros2_with_camera(&task, &config.robot.ros)?;
             let topics = config.robot.ros.check()?;
             println!(
                 "robot-sim: {} ({:?}) on ROS 2 domain {} serving {} (noir_msgs/action/Skill)",

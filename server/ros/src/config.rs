@@ -143,6 +143,8 @@ pub struct RosConfig {
     pub node_name: String,
     /// ROS 2: the domain and the RMW's service layout.
     pub ros2: Ros2Settings,
+    /// ROS 2: the robot's RGB-D camera topics and base frame.
+    pub camera: crate::ros2::camera::CameraTopics,
     /// Prefix of the relative topic names.
     pub namespace: String,
     /// Topic names.
@@ -180,6 +182,7 @@ impl Default for RosConfig {
             rosbridge_url: "ws://127.0.0.1:9090".into(),
             node_name: "/noir".into(),
             ros2: Ros2Settings::default(),
+            camera: crate::ros2::camera::CameraTopics::default(),
             namespace: "/noir".into(),
             topics: Topics::default(),
             frame_id: "panda_link0".into(),

@@ -26,6 +26,7 @@ pub mod depth_noise;
 pub mod geometry;
 pub mod labels;
 pub mod nms;
+pub mod ros_camera;
 pub mod ssd;
 pub mod tabletop;
 

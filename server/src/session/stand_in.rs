@@ -7,16 +7,22 @@
 //! skill halts when the server's heartbeat stops (a `kill -9` of the server mid-skill), and a
 //! goal is refused while none arrives.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use noir_robot::backend::RobotBackend;
-use noir_robot::skills::RobotKind;
+use noir_robot::backend::{RobotBackend, RobotState, SkillStatus};
+use noir_robot::skills::{RobotKind, SkillCommand, SkillSchema};
+use noir_robot::{FrankaSim, Pose, SkillError};
 use noir_ros::controller::{ControllerHandle, Pacing, spawn_controller};
+use noir_ros::ros2::camera::{CameraPublisher, RgbdFrame};
 use noir_ros::ros2::controller::{Ros2Controller, spawn_ros2_controller};
 use noir_ros::roscore::Roscore;
 use noir_ros::{RosConfig, RosError};
 
-use crate::tasks::tasks_check::TaskError;
+use crate::camera::robot_view::{HullMeshes, franka_scene, franka_view};
+use crate::camera::{Camera, CameraError};
+use crate::tasks::tasks_check::{Task, TaskError, TaskRobot};
 
 /// The controller node's name.
 pub const NODE_NAME: &str = "/noir_robot_sim";
@@ -40,6 +46,8 @@ pub struct StandIn {
     /// The robot it plays.
     pub robot: RobotKind,
     _controller: Controller,
+    /// ROS 2: the camera publishing the simulator's view (stopped first on drop).
+    _camera: Option<CameraThread>,
     // Dropped after the node.
     _roscore: Option<Roscore>,
 }
@@ -57,6 +65,10 @@ pub enum StandInError {
     Task(#[from] TaskError),
     #[error(transparent)]
     Ros(#[from] RosError),
+    #[error("the stand-in's camera: {0}")]
+    Camera(#[from] CameraError),
+    #[error("the stand-in's camera: {0}")]
+    CameraThread(String),
 }
 
 /// Starts the controller node for the robot `make` builds (`tasks_check::simulator`) with `ros`'s
@@ -103,6 +115,7 @@ pub async fn start(
         domain_id: None,
         robot: kind,
         _controller: Controller::Ros1(controller),
+        _camera: None,
         _roscore: roscore,
     })
 }
@@ -131,6 +144,151 @@ pub fn start_ros2(
         domain_id: Some(controller.domain_id),
         robot: kind,
         _controller: Controller::Ros2(controller),
+        _camera: None,
         _roscore: None,
     })
+}
+
+/// How often the stand-in's camera publishes a frame (a real driver: 15-30 Hz; rendering on a
+/// software GPU costs tens of ms, and the session needs a frame per scene refresh).
+pub const CAMERA_PERIOD: Duration = Duration::from_millis(200);
+
+/// The optical frame the stand-in's camera names.
+pub const CAMERA_FRAME: &str = "camera_color_optical_frame";
+
+/// The ROS 2 stand-in for `task` with a camera: the controller serves the Skill action as in
+/// [`start_ros2`], and the simulator's camera view (colour, depth, CameraInfo and its pose on
+/// /tf_static, `ros.camera`'s topics) goes out every [`CAMERA_PERIOD`], rendered from the
+/// same simulator the skills move. Franka tasks: a Tiago's camera is not published yet.
+pub fn start_ros2_with_camera(task: &Task, ros: &RosConfig) -> Result<StandIn, StandInError> {
+    if task.robot != TaskRobot::Franka {
+        return start_ros2(|| Ok(crate::tasks::tasks_check::simulator(task)?), ros);
+    }
+    let sim = FrankaSim::new(&task.scene).map_err(|e| TaskError::Scene {
+        file: task.name.clone(),
+        message: e.to_string(),
+    })?;
+    let sim = Arc::new(Mutex::new(sim));
+    let camera = Camera::new(640, 480)?;
+    let mut stand_in = start_ros2(|| Ok(Box::new(SharedSim(Arc::clone(&sim)))), ros)?;
+    stand_in._camera = Some(CameraThread::start(camera, sim, task.scene.table, ros)?);
+    Ok(stand_in)
+}
+
+/// The simulator shared by the controller's robot thread and the camera thread.
+struct SharedSim(Arc<Mutex<FrankaSim>>);
+
+impl SharedSim {
+    fn lock(&self) -> std::sync::MutexGuard<'_, FrankaSim> {
+        self.0.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+impl RobotBackend for SharedSim {
+    fn robot(&self) -> RobotKind {
+        self.lock().robot()
+    }
+    fn skill_schemas(&self) -> Vec<SkillSchema> {
+        self.lock().skill_schemas()
+    }
+    fn start_skill(&mut self, command: &SkillCommand) -> Result<(), SkillError> {
+        self.lock().start_skill(command)
+    }
+    fn advance(&mut self, duration_s: f64) -> SkillStatus {
+        self.lock().advance(duration_s)
+    }
+    fn interrupt(&mut self) {
+        self.lock().interrupt();
+    }
+    fn state(&self) -> RobotState {
+        self.lock().state()
+    }
+}
+
+/// The camera's thread: renders and publishes until dropped.
+#[derive(Debug)]
+struct CameraThread {
+    quit: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for CameraThread {
+    fn drop(&mut self) {
+        self.quit.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl CameraThread {
+    fn start(
+        mut camera: Camera,
+        sim: Arc<Mutex<FrankaSim>>,
+        table: noir_robot::scene::TableSpec,
+        ros: &RosConfig,
+    ) -> Result<CameraThread, StandInError> {
+        let mut own = ros.clone();
+        "/noir_robot_sim_camera".clone_into(&mut own.node_name);
+        let (context, mut node, _) = noir_ros::ros2::open_node(&own)?;
+        let publisher = CameraPublisher::new(&mut node, &ros.camera)?;
+        let view = franka_view();
+        let (w, h) = (640, 480);
+        let k = view.intrinsics(w, h).k();
+        // The Franka's world frame is its base frame.
+        let camera_to_base = view.camera_to_world().map(|iso| {
+            let q = iso.rotation.quaternion();
+            Pose {
+                position_m: [iso.translation.x, iso.translation.y, iso.translation.z],
+                orientation_xyzw: [q.i, q.j, q.k, q.w],
+            }
+        });
+        let quit = Arc::new(AtomicBool::new(false));
+        let q = Arc::clone(&quit);
+        let thread = std::thread::Builder::new()
+            .name("noir-sim-camera".into())
+            .spawn(move || {
+                let _keep = (context, node);
+                let mut hulls = HullMeshes::default();
+                let mut failing = false;
+                while !q.load(Ordering::Relaxed) {
+                    let t0 = Instant::now();
+                    let scene = {
+                        let sim = sim.lock().unwrap_or_else(PoisonError::into_inner);
+                        franka_scene(&sim, &table, &mut hulls).0
+                    };
+                    let sent = camera
+                        .render(&scene)
+                        .map_err(|e| e.to_string())
+                        .and_then(|f| {
+                            publisher
+                                .publish(&RgbdFrame {
+                                    width_px: f.width_px,
+                                    height_px: f.height_px,
+                                    rgb: f.rgb,
+                                    depth_m: f.depth_m,
+                                    k,
+                                    frame_id: CAMERA_FRAME.into(),
+                                    stamp: noir_ros::ros2::msgs::Time::now(),
+                                    camera_to_base,
+                                })
+                                .map_err(|e| e.to_string())
+                        });
+                    match sent {
+                        Ok(()) => failing = false,
+                        Err(e) if !failing => {
+                            tracing::warn!(error = e, "the stand-in's camera frame was not sent");
+                            failing = true;
+                        }
+                        Err(_) => {}
+                    }
+                    std::thread::sleep(CAMERA_PERIOD.saturating_sub(t0.elapsed()));
+                }
+            })
+            .map_err(|e| StandInError::CameraThread(e.to_string()))?;
+        Ok(CameraThread {
+            quit,
+            thread: Some(thread),
+        })
+    }
 }

@@ -57,7 +57,7 @@ fn topic_err(topic: &str, e: impl std::fmt::Display) -> RosError {
 }
 
 /// The context and node, built with the domain and name from the config.
-pub(crate) fn open_node(config: &RosConfig) -> Result<(Context, Node, u16), RosError> {
+pub fn open_node(config: &RosConfig) -> Result<(Context, Node, u16), RosError> {
     let domain = config.ros2.domain()?;
     let uri = format!("ros2 domain {domain}");
     let context = Context::with_options(ContextOptions::new().domain_id(domain)).map_err(|e| {

@@ -2,8 +2,9 @@
 //! [`msgs`] has the message layouts; the backend's link speaks the controller's
 //! `noir_msgs/action/Skill` action (server/ros/interfaces/noir_msgs).
 
+pub mod camera;
 pub mod controller;
 pub(crate) mod link;
 pub mod msgs;
 
-pub use link::ros2_name;
+pub use link::{open_node, ros2_name};
