@@ -350,6 +350,28 @@ async fn ros_robot(
     (robot, sim)
 }
 
+/// The reference ROS 2 controller serving the Skill action with `task`'s scene on a simulator
+/// in real time (`noir robot-sim --middleware ros2`): a lab's Franka as NOIR sees it over DDS.
+/// The config's `[robot]` points at it (the test's own network namespace: domain 0).
+fn ros2_robot(config: &mut Config, task: &tasks_check::Task) -> (StandIn, Arc<Mutex<FrankaSim>>) {
+    let sim = Arc::new(Mutex::new(FrankaSim::new(&task.scene).unwrap()));
+    let make = || Ok(Box::new(SharedSim(Arc::clone(&sim))) as Box<dyn RobotBackend + Send>);
+    let robot = stand_in::start_ros2(make, &config.robot.ros).unwrap();
+    config.robot.backend = RobotBackendKind::Ros;
+    config.robot.ros.transport = noir_ros::Transport::Ros2;
+    config.robot.ros.connect_timeout_s = 20.0;
+    config.robot.ros.wait_for_controller_s = 5.0;
+    (robot, sim)
+}
+
+/// Where a case's skills run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Lab {
+    Simulator,
+    Ros1,
+    Ros2,
+}
+
 /// The lines of the string streams named `name` (any, for `None`).
 fn strings<'a>(xdf: &'a XdfFile, name: Option<&str>) -> Vec<&'a str> {
     xdf.streams
@@ -364,6 +386,12 @@ fn strings<'a>(xdf: &'a XdfFile, name: Option<&str>) -> Vec<&'a str> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
+    // In a network namespace of its own: the ROS 2 case's DDS discovery multicasts.
+    if !noir_testkit::in_private_network(
+        "recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page",
+    ) {
+        return;
+    }
     let Some((mi, ssvep)) = sets() else {
         noir_testkit::skip(
             "session_demo",
@@ -395,31 +423,37 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
         "check_goal",
         "done",
     ];
-    for (task, horizon, stages) in [
-        ("WipeSpill", 3, &all[..]),
-        ("TrashDisposal", 4, &[&all[..2], &all[3..]].concat()[..]),
-    ] {
+    let no_where = [&all[..2], &all[3..]].concat();
+    for (case, (task, horizon, stages, lab_kind)) in [
+        ("WipeSpill", 3, &all[..], Lab::Ros1),
+        ("WipeSpill", 3, &all[..], Lab::Ros2),
+        ("TrashDisposal", 4, &no_where[..], Lab::Simulator),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let opts = DemoOptions {
             task: task.into(),
-            report_dir: dir.join(task),
-            // The second task reuses the models fitted on the first one's calibration.
-            recalibrate: task == "WipeSpill",
+            report_dir: dir.join(format!("{task}-{lab_kind:?}")),
+            // The later cases reuse the models fitted on the first one's calibration.
+            recalibrate: case == 0,
             ..opts.clone()
         };
         let mut config = config.clone();
         let spec = tasks_check::load_task(&opts.tasks_dir, task).unwrap();
-        let lab = if task == "WipeSpill" {
-            if noir_ros::roscore::on_path("roscore").is_some() {
+        let lab = match lab_kind {
+            Lab::Ros1 if noir_ros::roscore::on_path("roscore").is_some() => {
                 Some(ros_robot(&mut config, &spec).await)
-            } else {
+            }
+            Lab::Ros1 => {
                 noir_testkit::skip(
                     "session_demo",
                     "WipeSpill over ROS (roscore not found; scripts/setup installs Debian's ros-core): run on the simulator instead",
                 );
                 None
             }
-        } else {
-            None
+            Lab::Ros2 => Some(ros2_robot(&mut config, &spec)),
+            Lab::Simulator => None,
         };
         let outcome = Box::pin(run_demo(config, &opts, |p, e| {
             eprintln!("{task}: participant page {p}, experimenter page {e}");
@@ -438,12 +472,20 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
             "task row"
         );
         assert_report_sections(&md);
-        for stage in ["| what |", "| confirm |"] {
-            assert!(md.contains(stage), "no decoding row {stage}");
-        }
+        assert!(md.contains("| confirm |"), "no decoding row | confirm |");
+        // A repeated task (WipeSpill again, on ROS 2) may have every object and skill proposed
+        // by what the first run taught: then no SSVEP "what" decision, but accepted suggestions.
+        assert!(
+            md.contains("| what |") || (case > 0 && md.contains(" accepted (")),
+            "neither a decoded what nor an accepted suggestion"
+        );
         if let Some((robot, sim)) = lab {
+            let wire = match lab_kind {
+                Lab::Ros2 => "ROS 2 (DDS domain 0, action /noir/skill)".to_owned(),
+                _ => format!("ROS 1 at {}", robot.master_uri),
+            };
             assert!(
-                md.contains(&format!("Robot: Franka over ROS 1 at {}", robot.master_uri)),
+                md.contains(&format!("Robot: Franka over {wire}")),
                 "the report names the ROS robot"
             );
             drop(robot);
