@@ -452,7 +452,12 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
                 );
                 None
             }
-            Lab::Ros2 => Some(ros2_robot(&mut config, &spec)),
+            Lab::Ros2 => {
+                // WipeSpill again: without learning, or the first run's habits would propose
+                // every step and no stage but confirm would be decoded.
+                config.session.learning.enabled = false;
+                Some(ros2_robot(&mut config, &spec))
+            }
             Lab::Simulator => None,
         };
         let outcome = Box::pin(run_demo(config, &opts, |p, e| {
@@ -472,13 +477,9 @@ async fn recorded_eeg_solves_wipe_spill_and_trash_disposal_through_the_page() {
             "task row"
         );
         assert_report_sections(&md);
-        assert!(md.contains("| confirm |"), "no decoding row | confirm |");
-        // A repeated task (WipeSpill again, on ROS 2) may have every object and skill proposed
-        // by what the first run taught: then no SSVEP "what" decision, but accepted suggestions.
-        assert!(
-            md.contains("| what |") || (case > 0 && md.contains(" accepted (")),
-            "neither a decoded what nor an accepted suggestion"
-        );
+        for stage in ["| what |", "| confirm |"] {
+            assert!(md.contains(stage), "no decoding row {stage}");
+        }
         if let Some((robot, sim)) = lab {
             let wire = match lab_kind {
                 Lab::Ros2 => "ROS 2 (DDS domain 0, action /noir/skill)".to_owned(),

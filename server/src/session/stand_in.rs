@@ -20,8 +20,8 @@ use noir_ros::ros2::controller::{Ros2Controller, spawn_ros2_controller};
 use noir_ros::roscore::Roscore;
 use noir_ros::{RosConfig, RosError};
 
-use crate::camera::robot_view::{HullMeshes, franka_scene, franka_view};
-use crate::camera::{Camera, CameraError};
+use crate::camera::robot_view::{HullMeshes, franka_scene, franka_view, tiago_scene, tiago_view};
+use crate::camera::{Camera, CameraError, CameraScene, View};
 use crate::tasks::tasks_check::{Task, TaskError, TaskRobot};
 
 /// The controller node's name.
@@ -158,33 +158,61 @@ pub const CAMERA_FRAME: &str = "camera_color_optical_frame";
 
 /// The ROS 2 stand-in for `task` with a camera: the controller serves the Skill action as in
 /// [`start_ros2`], and the simulator's camera view (colour, depth, CameraInfo and its pose on
-/// /tf_static, `ros.camera`'s topics) goes out every [`CAMERA_PERIOD`], rendered from the
-/// same simulator the skills move. Franka tasks: a Tiago's camera is not published yet.
+/// /tf_static, `ros.camera`'s topics; the simulator's world frame named `ros.camera.base_frame`)
+/// goes out every [`CAMERA_PERIOD`], rendered from the same simulator the skills move: the
+/// Franka's view over its table, the Tiago's fixed camera over the floor plan.
 pub fn start_ros2_with_camera(task: &Task, ros: &RosConfig) -> Result<StandIn, StandInError> {
-    if task.robot != TaskRobot::Franka {
-        return start_ros2(|| Ok(crate::tasks::tasks_check::simulator(task)?), ros);
-    }
-    let sim = FrankaSim::new(&task.scene).map_err(|e| TaskError::Scene {
+    let scene_error = |e: noir_robot::LoadError| TaskError::Scene {
         file: task.name.clone(),
         message: e.to_string(),
-    })?;
-    let sim = Arc::new(Mutex::new(sim));
+    };
     let camera = Camera::new(640, 480)?;
-    let mut stand_in = start_ros2(|| Ok(Box::new(SharedSim(Arc::clone(&sim)))), ros)?;
-    stand_in._camera = Some(CameraThread::start(camera, sim, task.scene.table, ros)?);
-    Ok(stand_in)
+    match task.robot {
+        TaskRobot::Franka => {
+            let sim = Arc::new(Mutex::new(
+                FrankaSim::new(&task.scene).map_err(scene_error)?,
+            ));
+            let mut stand_in = start_ros2(|| Ok(Box::new(SharedSim(Arc::clone(&sim)))), ros)?;
+            let table = task.scene.table;
+            let mut hulls = HullMeshes::default();
+            let render = move || {
+                let sim = sim.lock().unwrap_or_else(PoisonError::into_inner);
+                franka_scene(&sim, &table, &mut hulls).0
+            };
+            stand_in._camera = Some(CameraThread::start(camera, franka_view(), render, ros)?);
+            Ok(stand_in)
+        }
+        TaskRobot::Tiago => {
+            let cfg = noir_robot::tiago::TiagoConfig {
+                poses: task.poses.clone(),
+                start: task.start,
+                ..noir_robot::tiago::TiagoConfig::default()
+            };
+            let tiago = noir_robot::TiagoSim::new(&task.scene, cfg).map_err(scene_error)?;
+            let view = tiago_view(&tiago.objects(), &task.poses);
+            let sim = Arc::new(Mutex::new(tiago));
+            let mut stand_in = start_ros2(|| Ok(Box::new(SharedSim(Arc::clone(&sim)))), ros)?;
+            let v = view.clone();
+            let render = move || {
+                let state = sim.lock().unwrap_or_else(PoisonError::into_inner).state();
+                tiago_scene(&state, v.clone()).0
+            };
+            stand_in._camera = Some(CameraThread::start(camera, view, render, ros)?);
+            Ok(stand_in)
+        }
+    }
 }
 
-/// The simulator shared by the controller's robot thread and the camera thread.
-struct SharedSim(Arc<Mutex<FrankaSim>>);
+/// A simulator shared by the controller's robot thread and the camera thread.
+struct SharedSim<R>(Arc<Mutex<R>>);
 
-impl SharedSim {
-    fn lock(&self) -> std::sync::MutexGuard<'_, FrankaSim> {
+impl<R> SharedSim<R> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, R> {
         self.0.lock().unwrap_or_else(PoisonError::into_inner)
     }
 }
 
-impl RobotBackend for SharedSim {
+impl<R: RobotBackend> RobotBackend for SharedSim<R> {
     fn robot(&self) -> RobotKind {
         self.lock().robot()
     }
@@ -222,20 +250,21 @@ impl Drop for CameraThread {
 }
 
 impl CameraThread {
+    /// Publishes what `scene` (the simulator's scene as it is now) renders to, seen from
+    /// `view`, every [`CAMERA_PERIOD`].
     fn start(
         mut camera: Camera,
-        sim: Arc<Mutex<FrankaSim>>,
-        table: noir_robot::scene::TableSpec,
+        view: View,
+        mut scene: impl FnMut() -> CameraScene + Send + 'static,
         ros: &RosConfig,
     ) -> Result<CameraThread, StandInError> {
         let mut own = ros.clone();
         "/noir_robot_sim_camera".clone_into(&mut own.node_name);
         let (context, mut node, _) = noir_ros::ros2::open_node(&own)?;
         let publisher = CameraPublisher::new(&mut node, &ros.camera)?;
-        let view = franka_view();
         let (w, h) = (640, 480);
         let k = view.intrinsics(w, h).k();
-        // The Franka's world frame is its base frame.
+        // The simulator's world frame is the base frame (the Franka's base; Tiago's map).
         let camera_to_base = view.camera_to_world().map(|iso| {
             let q = iso.rotation.quaternion();
             Pose {
@@ -249,14 +278,10 @@ impl CameraThread {
             .name("noir-sim-camera".into())
             .spawn(move || {
                 let _keep = (context, node);
-                let mut hulls = HullMeshes::default();
                 let mut failing = false;
                 while !q.load(Ordering::Relaxed) {
                     let t0 = Instant::now();
-                    let scene = {
-                        let sim = sim.lock().unwrap_or_else(PoisonError::into_inner);
-                        franka_scene(&sim, &table, &mut hulls).0
-                    };
+                    let scene = scene();
                     let sent = camera
                         .render(&scene)
                         .map_err(|e| e.to_string())
