@@ -15,6 +15,7 @@ use thiserror::Error;
 use super::edf::EdfAnnotation;
 use super::edf_write::{self, EdfOut, EdfSignalOut, EdfWriteError};
 use super::xdf::{self, XdfError, XdfValues};
+use super::xml::Element;
 
 /// Why a session could not be exported.
 #[derive(Debug, Error)]
@@ -149,7 +150,8 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
         )));
     }
     let sfreq_hz = eeg.nominal_srate_hz;
-    let unit = tag(&eeg.header_xml, "unit").unwrap_or_default();
+    let header = Element::parse(&eeg.header_xml).map_err(|e| bad(format!("header: {e}")))?;
+    let unit = eeg.channel_units.first().cloned().unwrap_or_default();
     let to_uv = match unit.to_ascii_lowercase().as_str() {
         "" | "v" | "volt" | "volts" => 1e6,
         "mv" | "millivolt" | "millivolts" => 1e3,
@@ -207,7 +209,7 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
     events.sort_by(|a, b| a.onset_s.total_cmp(&b.onset_s));
     let line_hz = opts
         .line_hz
-        .or_else(|| tag(&eeg.header_xml, "line_freq").and_then(|v| v.parse().ok()))
+        .or_else(|| header.text_at(&["desc", "line_freq"])?.parse().ok())
         .unwrap_or(50.0);
 
     // Where the files go.
@@ -242,8 +244,9 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
             samples: (0..n).map(|k| value(k * n_ch + c) * to_uv).collect(),
         })
         .collect();
-    let start = tag(&file.file_header_xml, "datetime")
-        .and_then(|d| parse_datetime(&d))
+    let start = Element::parse(&file.file_header_xml)
+        .ok()
+        .and_then(|h| parse_datetime(h.text_at(&["datetime"])?))
         .unwrap_or_else(now_utc);
     let data_file = eeg_dir.join(format!("{stem}_eeg.edf"));
     let written = edf_write::write(
@@ -412,14 +415,6 @@ fn tsv(s: &str) -> String {
         .collect()
 }
 
-/// Text of the first `<name>...</name>` element in `xml`, trimmed.
-fn tag(xml: &str, name: &str) -> Option<String> {
-    let open = format!("<{name}>");
-    let start = xml.find(&open)? + open.len();
-    let end = xml[start..].find(&format!("</{name}>"))? + start;
-    Some(xml[start..end].trim().to_owned())
-}
-
 /// `YYYY-MM-DDThh:mm:ss[...]` into its six parts.
 fn parse_datetime(s: &str) -> Option<(i64, u32, u32, u32, u32, u32)> {
     let num = |a: usize, b: usize| s.get(a..b).and_then(|x| x.parse::<u32>().ok());
@@ -466,13 +461,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn datetimes_and_tags_parse() {
+    fn datetimes_parse() {
         assert_eq!(
             parse_datetime("2024-03-02T10:20:30Z"),
             Some((2024, 3, 2, 10, 20, 30))
         );
         assert_eq!(parse_datetime("garbage"), None);
-        assert_eq!(tag("<a><unit> volts </unit></a>", "unit").unwrap(), "volts");
         let (y, m, d, ..) = now_utc();
         assert!(y >= 2024 && (1..=12).contains(&m) && (1..=31).contains(&d));
     }

@@ -7,6 +7,7 @@ pub mod edf;
 pub mod edf_write;
 pub mod npz;
 pub mod xdf;
+pub mod xml;
 
 use std::path::{Path, PathBuf};
 

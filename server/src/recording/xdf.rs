@@ -43,6 +43,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use thiserror::Error;
 
+use super::xml::Element;
+
 /// The four bytes every XDF file starts with.
 pub const MAGIC: &[u8; 4] = b"XDF:";
 /// Content of a Boundary chunk, fixed by the XDF 1.0 specification.
@@ -879,8 +881,11 @@ pub struct XdfStream {
     pub channel_format: ChannelFormat,
     pub channel_count: usize,
     pub nominal_srate_hz: f64,
-    /// `desc/channels/channel/label`, in order (empty when the header has none).
+    /// `desc/channels/channel/label`, one per `<channel>` element in order (empty when the
+    /// header has no `desc/channels`; `""` for a channel without one).
     pub channel_labels: Vec<String>,
+    /// `desc/channels/channel/unit`, like `channel_labels` (`""`: the channel states none).
+    pub channel_units: Vec<String>,
     /// The StreamHeader XML as written.
     pub header_xml: String,
     pub timestamps_s: Vec<f64>,
@@ -1010,13 +1015,13 @@ pub fn read_xdf(path: impl AsRef<Path>) -> Result<XdfFile, XdfError> {
 }
 
 fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
-    let field = |tag: &str| xml_field(&xml, tag).unwrap_or_default();
+    let root = Element::parse(&xml).map_err(|e| format!("stream {id}: header: {e}"))?;
+    let field = |name: &str| root.text_at(&[name]).unwrap_or_default();
     let format_name = field("channel_format");
-    let channel_format = ChannelFormat::from_xdf_name(&format_name).ok_or_else(|| {
+    let channel_format = ChannelFormat::from_xdf_name(format_name).ok_or_else(|| {
         format!("stream {id}: channel_format {format_name:?} is not float32, double64 or string")
     })?;
     let channel_count = field("channel_count")
-        .trim()
         .parse::<usize>()
         .ok()
         .filter(|&n| n > 0)
@@ -1027,7 +1032,6 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
             )
         })?;
     let nominal_srate_hz = field("nominal_srate")
-        .trim()
         .parse::<f64>()
         .ok()
         .filter(|r| r.is_finite() && *r >= 0.0)
@@ -1037,16 +1041,20 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
                 field("nominal_srate")
             )
         })?;
-    let mut channel_labels = Vec::new();
-    let mut rest = xml.as_str();
-    while let Some(label) = xml_field(rest, "label") {
-        channel_labels.push(label);
-        let after = rest
-            .find("</label>")
-            .map_or(rest.len(), |i| i + "</label>".len());
-        rest = &rest[after..];
-    }
-    let (name, stream_type) = (field("name"), field("type"));
+    // Only `desc/channels/channel` describes channels (fiducials, a cap's own labels do not).
+    let channels: Vec<&Element> = root
+        .at(&["desc", "channels"])
+        .map(|c| c.children_named("channel").collect())
+        .unwrap_or_default();
+    let of_channels = |name: &str| -> Vec<String> {
+        channels
+            .iter()
+            .map(|c| c.text_at(&[name]).unwrap_or_default().to_owned())
+            .collect()
+    };
+    let channel_labels = of_channels("label");
+    let channel_units = of_channels("unit");
+    let (name, stream_type) = (field("name").to_owned(), field("type").to_owned());
     Ok(XdfStream {
         id,
         name,
@@ -1055,6 +1063,7 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
         channel_count,
         nominal_srate_hz,
         channel_labels,
+        channel_units,
         header_xml: xml,
         timestamps_s: Vec::new(),
         values: match channel_format {
@@ -1095,21 +1104,6 @@ fn read_samples(chunk: &mut Cursor<'_>, stream: &mut XdfStream, last_ts: &mut f6
         }
     }
     Some(())
-}
-
-/// Text of the first `<tag>...</tag>` in `xml`, unescaped; `None` when absent.
-fn xml_field(xml: &str, tag: &str) -> Option<String> {
-    let open = format!("<{tag}>");
-    let start = xml.find(&open)? + open.len();
-    let end = start + xml[start..].find(&format!("</{tag}>"))?;
-    Some(
-        xml[start..end]
-            .replace("&lt;", "<")
-            .replace("&gt;", ">")
-            .replace("&quot;", "\"")
-            .replace("&apos;", "'")
-            .replace("&amp;", "&"),
-    )
 }
 
 /// Little-endian reads that say `None` at the end of the data instead of panicking.
@@ -1160,6 +1154,7 @@ impl<'a> Cursor<'a> {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
 
     #[test]
@@ -1181,6 +1176,58 @@ mod tests {
         let t = UNIX_EPOCH + Duration::from_secs(951_782_400 + 3661); // 2000-02-29 01:01:01
         assert_eq!(utc_datetime(t), "2000-02-29T01:01:01Z");
         assert_eq!(utc_datetime(UNIX_EPOCH), "1970-01-01T00:00:00Z");
+    }
+
+    /// A LabRecorder-style header: the cap's fiducials have labels too, and only the
+    /// channels' count (the old text search took Nasion, LPA and RPA as channels 3 to 5).
+    #[test]
+    fn fiducial_labels_are_not_channels() {
+        let xml = "<?xml version=\"1.0\"?><info><name>amp &amp; cap</name><type>EEG</type>\
+            <channel_count>2</channel_count><nominal_srate>500</nominal_srate>\
+            <channel_format>float32</channel_format><desc>\
+            <channels><channel><label>Cz</label><unit>microvolts</unit><type>EEG</type></channel>\
+            <channel><label> Pz </label><type>EEG</type></channel></channels>\
+            <cap><name>easycap</name><labelscheme>10-20</labelscheme></cap>\
+            <fiducials><fiducial><label>Nasion</label><location><X>0</X></location></fiducial>\
+            <fiducial><label>LPA</label></fiducial><fiducial><label>RPA</label></fiducial>\
+            </fiducials></desc></info>";
+        let s = parse_stream_header(7, xml.to_owned()).unwrap();
+        assert_eq!(s.name, "amp & cap");
+        assert_eq!(s.channel_labels, ["Cz", "Pz"]);
+        assert_eq!(s.channel_units, ["microvolts", ""]);
+        assert_eq!((s.channel_count, s.nominal_srate_hz), (2, 500.0));
+        // Fiducials alone: no channel labels at all.
+        let only_fiducials = xml.replace(
+            &xml[xml.find("<channels>").unwrap()..xml.find("<cap>").unwrap()],
+            "",
+        );
+        let s = parse_stream_header(7, only_fiducials).unwrap();
+        assert!(s.channel_labels.is_empty(), "{:?}", s.channel_labels);
+    }
+
+    #[test]
+    fn a_malformed_header_is_refused() {
+        let err = parse_stream_header(3, "<info><name>x</info>".into()).unwrap_err();
+        assert!(err.contains("stream 3: header: malformed XML"), "{err}");
+    }
+
+    #[test]
+    fn a_written_header_reads_back() {
+        let spec = StreamSpec {
+            name: "a<b>&\"c\"".into(),
+            stream_type: "EEG".into(),
+            channel_format: ChannelFormat::Float32,
+            channel_count: 2,
+            nominal_srate_hz: 250.0,
+            channel_labels: vec!["O1".into(), "x&y".into()],
+            unit: "microvolts".into(),
+            source_id: "src".into(),
+            created_at_s: 0.0,
+        };
+        let s = parse_stream_header(1, stream_header_xml(&spec).unwrap()).unwrap();
+        assert_eq!(s.name, spec.name);
+        assert_eq!(s.channel_labels, spec.channel_labels);
+        assert_eq!(s.channel_units, ["microvolts", "microvolts"]);
     }
 
     #[test]
