@@ -411,6 +411,7 @@ fn pyxdf_reads_every_stream_exactly() {
             XdfValues::F32(v) => v.iter().map(|x| x.to_bits()).collect(),
             XdfValues::F64(v) => v.iter().map(|x| x.to_bits()).collect(),
             XdfValues::Strings(v) => serde_json::json!(v),
+            other => panic!("{}: unexpected integer values {other:?}", s.name),
         };
         assert_eq!(values, want.values, "{}", s.name);
         assert_eq!(s.clock_offsets, want.clock_offsets);
@@ -809,11 +810,7 @@ fn every_truncation_reads_or_errors_without_panic() {
             Ok(file) => {
                 n_truncated += usize::from(file.truncated_at.is_some());
                 for s in &file.streams {
-                    let n = match &s.values {
-                        XdfValues::F32(v) => v.len() / s.channel_count,
-                        XdfValues::F64(v) => v.len() / s.channel_count,
-                        XdfValues::Strings(v) => v.len(),
-                    };
+                    let n = s.values.len() / s.channel_count;
                     assert_eq!(n, s.timestamps_s.len(), "prefix of {len} bytes");
                 }
             }
@@ -821,4 +818,149 @@ fn every_truncation_reads_or_errors_without_panic() {
         }
     }
     assert!(n_truncated > bytes.len() / 2);
+}
+
+/// One chunk by hand, from the XDF 1.0 specification: `[varlen length][u16 tag][content]`, the
+/// length always in the 4-byte form (readers take 1, 4 or 8).
+fn spec_chunk(out: &mut Vec<u8>, tag: u16, content: &[u8]) {
+    out.push(4);
+    out.extend_from_slice(&u32::try_from(content.len() + 2).unwrap().to_le_bytes());
+    out.extend_from_slice(&tag.to_le_bytes());
+    out.extend_from_slice(content);
+}
+
+/// The same file pyxdf reads: per integer format a 2-channel 100 Hz stream with each type's
+/// extremes, in two Samples chunks (the first timestamp of each explicit, the rest omitted
+/// where they are the previous plus 1/100 s, one explicit jump), written by hand, not by our
+/// writer.
+#[test]
+fn integer_streams_read_as_pyxdf_reads_them() {
+    let dir = tmp_dir("ints");
+    let path = dir.join("ints.xdf");
+    let formats: [(&str, usize, [i64; 2]); 4] = [
+        ("int8", 1, [i64::from(i8::MIN), i64::from(i8::MAX)]),
+        ("int16", 2, [i64::from(i16::MIN), i64::from(i16::MAX)]),
+        ("int32", 4, [i64::from(i32::MIN), i64::from(i32::MAX)]),
+        ("int64", 8, [i64::MIN, i64::MAX]),
+    ];
+    let n_per_chunk = 5;
+    // Sample k: channel 0 counts -2, -1, 0, ... (k = 0 and 1 are the type's min and max),
+    // channel 1 is -(channel 0), clamped; timestamps from 10 s at 100 Hz, a 1 s jump at k = 7.
+    let sample = |k: usize, [lo, hi]: [i64; 2]| -> [i64; 2] {
+        let c0 = match k {
+            0 => lo,
+            1 => hi,
+            _ => k as i64 - 4,
+        };
+        [c0, c0.checked_neg().unwrap_or(hi).clamp(lo, hi)]
+    };
+    let stamp = |k: usize| 10.0 + k as f64 / 100.0 + if k >= 7 { 1.0 } else { 0.0 };
+    let mut bytes = b"XDF:".to_vec();
+    spec_chunk(
+        &mut bytes,
+        1,
+        b"<?xml version=\"1.0\"?><info><version>1.0</version></info>",
+    );
+    for (i, &(format, width, range)) in formats.iter().enumerate() {
+        let id = u32::try_from(i + 1).unwrap();
+        let header = format!(
+            "<?xml version=\"1.0\"?><info><name>amp-{format}</name><type>EEG</type>\
+             <channel_count>2</channel_count><nominal_srate>100</nominal_srate>\
+             <channel_format>{format}</channel_format><created_at>0</created_at><desc>\
+             <channels><channel><label>C3</label><unit>microvolts</unit></channel>\
+             <channel><label>C4</label><unit>microvolts</unit></channel></channels></desc></info>"
+        );
+        let mut content = id.to_le_bytes().to_vec();
+        content.extend_from_slice(header.as_bytes());
+        spec_chunk(&mut bytes, 2, &content);
+        for chunk in 0..2 {
+            let mut content = id.to_le_bytes().to_vec();
+            content.push(1);
+            content.push(u8::try_from(n_per_chunk).unwrap());
+            for k in chunk * n_per_chunk..(chunk + 1) * n_per_chunk {
+                if k == chunk * n_per_chunk || k == 7 {
+                    content.push(8);
+                    content.extend_from_slice(&stamp(k).to_le_bytes());
+                } else {
+                    content.push(0);
+                }
+                for v in sample(k, range) {
+                    content.extend_from_slice(&v.to_le_bytes()[..width]);
+                }
+            }
+            spec_chunk(&mut bytes, 3, &content);
+        }
+    }
+    std::fs::write(&path, &bytes).unwrap();
+
+    let file = read_xdf(&path).unwrap();
+    assert_eq!(file.streams.len(), 4);
+    let n = 2 * n_per_chunk;
+    let mut ours = Vec::new();
+    for (s, &(format, _, range)) in file.streams.iter().zip(&formats) {
+        assert_eq!(s.channel_format.xdf_name(), format);
+        assert_eq!(s.channel_labels, ["C3", "C4"]);
+        assert_eq!(s.channel_units, ["microvolts", "microvolts"]);
+        let values: Vec<i64> = match &s.values {
+            XdfValues::I8(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            XdfValues::I16(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            XdfValues::I32(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            XdfValues::I64(v) => v.clone(),
+            other => panic!("{format}: read as {other:?}"),
+        };
+        let want: Vec<i64> = (0..n).flat_map(|k| sample(k, range)).collect();
+        assert_eq!(values, want, "{format}");
+        for (k, &t) in s.timestamps_s.iter().enumerate() {
+            assert!((t - stamp(k)).abs() < 1e-9, "{format} sample {k}: {t}");
+        }
+        assert_eq!(s.timestamps_s.len(), n);
+        ours.push(serde_json::json!({
+            "name": s.name, "format": format, "values": values, "timestamps": f64_bits(&s.timestamps_s),
+        }));
+    }
+
+    let python = match pyxdf_python() {
+        Ok(p) => p,
+        Err(why) => {
+            noir_testkit::skip("xdf", &format!("pyxdf read-back of integer streams: {why}"));
+            return;
+        }
+    };
+    // pyxdf: the numpy dtype it chose and the values as Python ints (exact for int64).
+    let script = r#"
+import json, sys
+import numpy as np
+import pyxdf
+streams, _ = pyxdf.load_xdf(sys.argv[1], synchronize_clocks=False, dejitter_timestamps=False)
+out = []
+for s in sorted(streams, key=lambda s: s["info"]["stream_id"]):
+    arr = s["time_series"]
+    out.append({"name": s["info"]["name"][0], "dtype": str(arr.dtype), "shape": list(arr.shape),
+                "values": [int(v) for v in arr.ravel()],
+                "timestamps": np.ascontiguousarray(s["time_stamps"], dtype=np.float64).view(np.uint64).tolist()})
+print(json.dumps(out))
+"#;
+    let o = Command::new(&python)
+        .args(["-c", script])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "pyxdf: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let theirs: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let theirs = theirs.as_array().unwrap();
+    assert_eq!(theirs.len(), ours.len());
+    for (t, o) in theirs.iter().zip(&ours) {
+        assert_eq!(t["name"], o["name"]);
+        assert_eq!(
+            t["dtype"], o["format"],
+            "pyxdf's dtype is the declared format"
+        );
+        assert_eq!(t["shape"], serde_json::json!([n, 2]));
+        assert_eq!(t["values"], o["values"], "{}", o["name"]);
+        assert_eq!(t["timestamps"], o["timestamps"], "{}", o["name"]);
+    }
 }

@@ -159,13 +159,7 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
         "nv" | "nanovolt" | "nanovolts" => 1e-3,
         other => return Err(bad(format!("has unit {other:?}; volts are expected"))),
     };
-    let value = |k: usize| -> f64 {
-        match &eeg.values {
-            XdfValues::F32(v) => f64::from(v[k]),
-            XdfValues::F64(v) => v[k],
-            XdfValues::Strings(_) => f64::NAN,
-        }
-    };
+    let value = |k: usize| -> f64 { eeg.values.f64_at(k).unwrap_or(f64::NAN) };
     if matches!(eeg.values, XdfValues::Strings(_)) {
         return Err(bad("holds strings, not samples".into()));
     }

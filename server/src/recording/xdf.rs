@@ -70,6 +70,12 @@ pub enum ChannelFormat {
     Double64,
     /// UTF-8 strings, one per channel per sample (`string`): markers, JSON events.
     String,
+    /// Little-endian two's-complement integers (`int8` ... `int64`), as amplifiers that send
+    /// raw counts declare; read (as pyxdf reads them), not written by [`XdfWriter`].
+    Int8,
+    Int16,
+    Int32,
+    Int64,
 }
 
 impl ChannelFormat {
@@ -79,6 +85,10 @@ impl ChannelFormat {
             Self::Float32 => "float32",
             Self::Double64 => "double64",
             Self::String => "string",
+            Self::Int8 => "int8",
+            Self::Int16 => "int16",
+            Self::Int32 => "int32",
+            Self::Int64 => "int64",
         }
     }
 
@@ -87,6 +97,10 @@ impl ChannelFormat {
             "float32" => Some(Self::Float32),
             "double64" => Some(Self::Double64),
             "string" => Some(Self::String),
+            "int8" => Some(Self::Int8),
+            "int16" => Some(Self::Int16),
+            "int32" => Some(Self::Int32),
+            "int64" => Some(Self::Int64),
             _ => None,
         }
     }
@@ -745,6 +759,18 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
         field,
         detail,
     };
+    if !matches!(
+        spec.channel_format,
+        ChannelFormat::Float32 | ChannelFormat::Double64 | ChannelFormat::String
+    ) {
+        return Err(bad(
+            "channel_format",
+            format!(
+                "is {}; the writer writes float32, double64 and string streams (integer ones are only read)",
+                spec.channel_format.xdf_name()
+            ),
+        ));
+    }
     if spec.channel_count == 0 || u32::try_from(spec.channel_count).is_err() {
         return Err(bad(
             "channel_count",
@@ -864,12 +890,49 @@ fn utc_datetime(t: SystemTime) -> String {
     )
 }
 
-/// Values of one stream as read back, `(n_samples, channel_count)` sample-major.
+/// Values of one stream as read back, `(n_samples, channel_count)` sample-major, in the
+/// stream's own format (integers as stored: no scaling).
 #[derive(Debug, Clone, PartialEq)]
 pub enum XdfValues {
     F32(Vec<f32>),
     F64(Vec<f64>),
     Strings(Vec<String>),
+    I8(Vec<i8>),
+    I16(Vec<i16>),
+    I32(Vec<i32>),
+    I64(Vec<i64>),
+}
+
+impl XdfValues {
+    /// How many values (samples x channels).
+    pub fn len(&self) -> usize {
+        match self {
+            Self::F32(v) => v.len(),
+            Self::F64(v) => v.len(),
+            Self::Strings(v) => v.len(),
+            Self::I8(v) => v.len(),
+            Self::I16(v) => v.len(),
+            Self::I32(v) => v.len(),
+            Self::I64(v) => v.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Value `k` as f64 (exact except for int64 beyond 2^53); `None` for strings or past the end.
+    pub fn f64_at(&self, k: usize) -> Option<f64> {
+        match self {
+            Self::F32(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::F64(v) => v.get(k).copied(),
+            Self::Strings(_) => None,
+            Self::I8(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::I16(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::I32(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::I64(v) => v.get(k).map(|&x| x as f64),
+        }
+    }
 }
 
 /// One stream of a file read by [`read_xdf`].
@@ -906,9 +969,9 @@ pub struct XdfFile {
     pub truncated_at: Option<u64>,
 }
 
-/// Read an XDF file with float32, double64 or string streams (what [`XdfWriter`] writes),
-/// tolerating a torn last chunk. Other damage, and other channel formats, are errors naming
-/// the byte offset.
+/// Read an XDF file with float32, double64, string or int8 / int16 / int32 / int64 streams (the
+/// formats of the specification and of pyxdf), tolerating a torn last chunk. Other damage, and
+/// other channel formats, are errors naming the byte offset.
 pub fn read_xdf(path: impl AsRef<Path>) -> Result<XdfFile, XdfError> {
     let path = path.as_ref();
     let data = std::fs::read(path).map_err(|cause| XdfError::Io {
@@ -1019,7 +1082,9 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
     let field = |name: &str| root.text_at(&[name]).unwrap_or_default();
     let format_name = field("channel_format");
     let channel_format = ChannelFormat::from_xdf_name(format_name).ok_or_else(|| {
-        format!("stream {id}: channel_format {format_name:?} is not float32, double64 or string")
+        format!(
+            "stream {id}: channel_format {format_name:?} is not float32, double64, string, int8, int16, int32 or int64"
+        )
     })?;
     let channel_count = field("channel_count")
         .parse::<usize>()
@@ -1070,6 +1135,10 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
             ChannelFormat::Float32 => XdfValues::F32(Vec::new()),
             ChannelFormat::Double64 => XdfValues::F64(Vec::new()),
             ChannelFormat::String => XdfValues::Strings(Vec::new()),
+            ChannelFormat::Int8 => XdfValues::I8(Vec::new()),
+            ChannelFormat::Int16 => XdfValues::I16(Vec::new()),
+            ChannelFormat::Int32 => XdfValues::I32(Vec::new()),
+            ChannelFormat::Int64 => XdfValues::I64(Vec::new()),
         },
         clock_offsets: Vec::new(),
         footer_xml: None,
@@ -1100,6 +1169,10 @@ fn read_samples(chunk: &mut Cursor<'_>, stream: &mut XdfStream, last_ts: &mut f6
                     let len = usize::try_from(chunk.varlen()?).ok()?;
                     v.push(String::from_utf8_lossy(chunk.take(len)?).into_owned());
                 }
+                XdfValues::I8(v) => v.push(i8::from_le_bytes(chunk.take(1)?.try_into().ok()?)),
+                XdfValues::I16(v) => v.push(i16::from_le_bytes(chunk.take(2)?.try_into().ok()?)),
+                XdfValues::I32(v) => v.push(i32::from_le_bytes(chunk.take(4)?.try_into().ok()?)),
+                XdfValues::I64(v) => v.push(i64::from_le_bytes(chunk.take(8)?.try_into().ok()?)),
             }
         }
     }
