@@ -22,7 +22,7 @@ fn main() -> anyhow::Result<()> {
         channel_labels: ["PO7", "PO3", "POz", "PO4", "PO8", "O1", "Oz", "O2"]
             .map(String::from)
             .to_vec(),
-        unit: "microvolts".to_owned(),
+        channel_units: vec!["microvolts".to_owned(); 8],
         source_id: "noir-xdf-demo".to_owned(),
         created_at_s: 0.0,
     })?;

@@ -328,6 +328,10 @@ enum ExportCommand {
         /// Replace this recording's files when the subject folder already holds files.
         #[arg(long)]
         overwrite: bool,
+        /// The unit of EEG channels whose XDF header states none (V, mV, uV, nV); without it
+        /// such channels are refused. A stated unit is always used as stated.
+        #[arg(long, value_name = "UNIT")]
+        assume_unit: Option<String>,
     },
 }
 
@@ -533,6 +537,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     reference,
                     format: _,
                     overwrite,
+                    assume_unit,
                 },
         } => {
             use noir_server::recording::bids;
@@ -545,6 +550,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 reference,
                 format: bids::DataFormat::Edf,
                 overwrite,
+                assume_unit,
             };
             let e = bids::export(&session_file, &out, &opts)?;
             println!(
@@ -558,6 +564,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 e.events_outside,
                 e.line_hz
             );
+            if !e.assumed_unit.is_empty() {
+                println!(
+                    "assumed unit (--assume-unit) for channels that state none: {}",
+                    e.assumed_unit.join(", ")
+                );
+            }
             Ok(())
         }
         Command::Tasks {

@@ -65,7 +65,7 @@ fn session(path: &Path, with_eeg: bool) {
                 channel_count: LABELS.len(),
                 nominal_srate_hz: SFREQ_HZ,
                 channel_labels: LABELS.iter().map(|s| s.to_string()).collect(),
-                unit: "volts".into(),
+                channel_units: vec!["volts".into(); LABELS.len()],
                 source_id: "test".into(),
                 created_at_s: 0.0,
             })
@@ -343,4 +343,99 @@ fn bad_input_is_named() {
         "a-b",
     ]);
     assert!(!ok && stderr.contains("--subject \"a-b\""), "{stderr}");
+}
+
+/// A session whose channels state their own units (µV, mV) and one that states none.
+fn mixed_units_session(path: &Path, units: [&str; 3]) {
+    let mut w = XdfWriter::create(path).unwrap();
+    let eeg = w
+        .add_stream(&StreamSpec {
+            name: "mixed-amp".into(),
+            stream_type: "EEG".into(),
+            channel_format: ChannelFormat::Float32,
+            channel_count: 3,
+            nominal_srate_hz: SFREQ_HZ,
+            channel_labels: vec!["Cz".into(), "Pz".into(), "Oz".into()],
+            channel_units: units.iter().map(|u| u.to_string()).collect(),
+            source_id: "test".into(),
+            created_at_s: 0.0,
+        })
+        .unwrap();
+    // Every channel holds the same numbers, 0.25 .. 62.5 (exact in f32), in its own unit.
+    let samples: Vec<f32> = (0..250).flat_map(|k| [0.25 * (k + 1) as f32; 3]).collect();
+    let ts: Vec<f64> = (0..250).map(|k| k as f64 / SFREQ_HZ).collect();
+    w.push_f32(eeg, &samples, &ts).unwrap();
+    w.finish().unwrap();
+}
+
+#[test]
+fn units_are_taken_per_channel_and_an_unstated_one_is_never_guessed() {
+    let d = dir("units");
+    let xdf = d.join("mixed.xdf");
+    mixed_units_session(&xdf, ["microvolts", "mV", ""]);
+    let out = d.join("ds");
+    let export = |extra: &[&str]| {
+        let mut args = vec![
+            "export",
+            "bids",
+            xdf.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--overwrite",
+        ];
+        args.extend_from_slice(extra);
+        noir(&args)
+    };
+    let (ok, _, stderr) = export(&[]);
+    assert!(
+        !ok && stderr.contains("mixed.xdf")
+            && stderr.contains("channel 2 (\"Oz\") states no unit")
+            && stderr.contains("--assume-unit"),
+        "{stderr}"
+    );
+    assert!(!out.join("sub-01").exists(), "nothing written when refused");
+    let (ok, _, stderr) = export(&["--assume-unit", "counts"]);
+    assert!(
+        !ok && stderr.contains("--assume-unit \"counts\""),
+        "{stderr}"
+    );
+
+    let (ok, stdout, stderr) = export(&["--assume-unit", "uV"]);
+    assert!(ok, "{stderr}");
+    assert!(
+        stdout.contains("assumed unit (--assume-unit) for channels that state none: Oz"),
+        "{stdout}"
+    );
+    let rec = edf::read(&out.join("sub-01/eeg/sub-01_task-noir_eeg.edf")).unwrap();
+    // µV as stated, mV x 1000, the assumed µV as they are.
+    for (c, to_uv) in [(0, 1.0), (1, 1e3), (2, 1.0)] {
+        let s = &rec.signals[c];
+        assert_eq!(s.physical_dimension, "uV");
+        let step = (s.physical_max - s.physical_min) / 65535.0;
+        for k in 0..250 {
+            let want = 0.25 * (k + 1) as f64 * to_uv;
+            assert!(
+                (s.samples[k] - want).abs() <= step,
+                "{} sample {k}: {} vs {want}",
+                s.label,
+                s.samples[k]
+            );
+        }
+    }
+
+    // A unit that is not a voltage is refused by name, even with --assume-unit.
+    let counts = d.join("counts.xdf");
+    mixed_units_session(&counts, ["uV", "counts", "uV"]);
+    let (ok, _, stderr) = noir(&[
+        "export",
+        "bids",
+        counts.to_str().unwrap(),
+        d.join("ds2").to_str().unwrap(),
+        "--assume-unit",
+        "uV",
+    ]);
+    assert!(
+        !ok && stderr.contains("counts.xdf")
+            && stderr.contains("channel 1 (\"Pz\") has unit \"counts\", not a voltage"),
+        "{stderr}"
+    );
 }

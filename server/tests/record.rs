@@ -49,6 +49,8 @@ fn the_simulator_records_to_xdf() {
     let eeg = xdf.streams.iter().find(|s| s.stream_type == "EEG").unwrap();
     assert_eq!((eeg.channel_count, eeg.timestamps_s.len()), (25, 500));
     assert_eq!(eeg.channel_labels[22], "O1");
+    // The simulator's samples are volts, and its stream says so.
+    assert_eq!(eeg.channel_units, vec!["volts"; 25]);
     // The simulator holds the embedded config's channel sets; a rate the config excludes is refused.
     let checked = out("sim_checked.xdf");
     let (ok, _, stderr) = noir(&[
@@ -125,6 +127,13 @@ fn a_real_edf_file_replays_into_xdf_with_its_annotations() {
         .unwrap();
     assert_eq!(eeg.timestamps_s.len(), 4800);
     let rec = noir_server::recording::edf::read(&edf).unwrap();
+    // The EDF's physical dimension (uV for PhysioNet) is each channel's unit in the XDF.
+    assert!(
+        rec.signals[..64]
+            .iter()
+            .all(|s| s.physical_dimension == "uV")
+    );
+    assert_eq!(eeg.channel_units, vec!["microvolts"; 64]);
     if let XdfValues::F32(v) = &eeg.values {
         assert_eq!(v[100 * 64 + 5], rec.signals[5].samples[100] as f32);
     } else {

@@ -16,8 +16,8 @@ use noir_protocol::{ControlCommand, Role};
 use noir_server::recording::xdf::{XdfValues, read_xdf};
 use serde_json::Value;
 
-/// A 3-channel 200 Hz EEG outlet: sample k is (k, k + 0.5, -k), pushed at real time, except
-/// that channel 1 of samples 400..=402 is NaN (a broken electrode, briefly).
+/// A 3-channel 200 Hz EEG outlet declaring microvolts: sample k is (k, k + 0.5, -k), pushed at
+/// real time, except that channel 1 of samples 400..=402 is NaN (a broken electrode, briefly).
 const EEG_OUTLET: &str = r#"
 import math, sys, time
 from pylsl import StreamInfo, StreamOutlet, local_clock
@@ -25,7 +25,9 @@ name = sys.argv[1]
 info = StreamInfo(name, "EEG", 3, 200.0, "float32", name + "-src")
 chans = info.desc().append_child("channels")
 for label in ["C3", "Cz", "C4"]:
-    chans.append_child("channel").append_child_value("label", label)
+    ch = chans.append_child("channel")
+    ch.append_child_value("label", label)
+    ch.append_child_value("unit", "microvolts")
 out = StreamOutlet(info, chunk_size=10)
 print("ready", flush=True)
 sent = 0
@@ -177,6 +179,8 @@ async fn lsl_eeg_in_and_events_out_of_a_running_server() {
     let stream = xdf.streams.iter().find(|s| s.stream_type == "EEG").unwrap();
     assert!(stream.name.starts_with(&name), "{}", stream.name);
     assert_eq!(stream.channel_labels, ["C3", "Cz", "C4"]);
+    // The outlet's declared unit, carried through the live ring into the session's XDF.
+    assert_eq!(stream.channel_units, ["microvolts"; 3]);
     assert_eq!(stream.nominal_srate_hz, 200.0);
     let XdfValues::F32(v) = &stream.values else {
         panic!("EEG is not float32")

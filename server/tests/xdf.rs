@@ -185,7 +185,7 @@ fn pyxdf_reads_every_stream_exactly() {
             channel_count: 8,
             nominal_srate_hz: 250.0,
             channel_labels: labels_a.clone(),
-            unit: "microvolts".to_owned(),
+            channel_units: vec!["microvolts".to_owned(); 8],
             source_id: "sim-eeg-1".to_owned(),
             created_at_s: 999.5,
         })
@@ -212,7 +212,7 @@ fn pyxdf_reads_every_stream_exactly() {
             channel_count: 3,
             nominal_srate_hz: 1000.0,
             channel_labels: vec!["EMG1".into(), "EMG2".into(), "TRIG".into()],
-            unit: String::new(),
+            channel_units: Vec::new(),
             source_id: String::new(),
             created_at_s: 0.0,
         })
@@ -259,7 +259,7 @@ fn pyxdf_reads_every_stream_exactly() {
             channel_count: 4,
             nominal_srate_hz: 0.0,
             channel_labels: vec![],
-            unit: String::new(),
+            channel_units: Vec::new(),
             source_id: String::new(),
             created_at_s: 0.0,
         })
@@ -482,7 +482,7 @@ fn kill_child_writer() {
             channel_count: 8,
             nominal_srate_hz: 250.0,
             channel_labels: vec![],
-            unit: "microvolts".to_owned(),
+            channel_units: vec!["microvolts".to_owned(); 8],
             source_id: String::new(),
             created_at_s: 0.0,
         })
@@ -651,7 +651,7 @@ fn eeg_spec(name: &str) -> StreamSpec {
         channel_count: 2,
         nominal_srate_hz: 100.0,
         channel_labels: vec!["C3".into(), "C4".into()],
-        unit: String::new(),
+        channel_units: Vec::new(),
         source_id: String::new(),
         created_at_s: 0.0,
     }

@@ -57,6 +57,7 @@ mod tests {
             name: "sim".into(),
             n_channels: c.ch_names.len(),
             sfreq_hz: c.sfreq_hz,
+            ch_units: vec!["volts".into(); c.ch_names.len()],
             ch_names: c.ch_names,
         }
     }

@@ -448,6 +448,7 @@ pub struct StreamInfo {
     uid: String,
     hostname: String,
     channel_labels: Vec<String>,
+    channel_units: Vec<String>,
 }
 
 // SAFETY: the streaminfo handle is owned by this value alone (never aliased) and liblsl's
@@ -466,6 +467,7 @@ impl fmt::Debug for StreamInfo {
             .field("uid", &self.uid)
             .field("hostname", &self.hostname)
             .field("channel_labels", &self.channel_labels)
+            .field("channel_units", &self.channel_units)
             .finish_non_exhaustive()
     }
 }
@@ -489,7 +491,7 @@ impl StreamInfo {
                 c_string((api.get_hostname)(h)),
             )
         };
-        let channel_labels = read_labels(api, h);
+        let (channel_labels, channel_units) = read_channels(api, h);
         Self {
             handle,
             name,
@@ -501,6 +503,7 @@ impl StreamInfo {
             uid,
             hostname,
             channel_labels,
+            channel_units,
             lsl,
         }
     }
@@ -537,6 +540,11 @@ impl StreamInfo {
     pub fn channel_labels(&self) -> &[String] {
         &self.channel_labels
     }
+    /// `desc/channels/channel/unit`, one per `<channel>` like [`StreamInfo::channel_labels`]
+    /// (`""` for a channel that states none), as the outlet declared it (e.g. `microvolts`).
+    pub fn channel_units(&self) -> &[String] {
+        &self.channel_units
+    }
 }
 
 impl Drop for StreamInfo {
@@ -546,27 +554,29 @@ impl Drop for StreamInfo {
     }
 }
 
-/// Labels under `desc/channels/channel/label`. A channel without a label reads as "".
-fn read_labels(api: &Api, info: Handle) -> Vec<String> {
-    let mut labels = Vec::new();
+/// Labels and units under `desc/channels/channel/{label,unit}`, one of each per `<channel>`; a
+/// channel without one reads as "".
+fn read_channels(api: &Api, info: Handle) -> (Vec<String>, Vec<String>) {
+    let (mut labels, mut units) = (Vec::new(), Vec::new());
     // SAFETY: `info` is a live streaminfo; the XML nodes are borrowed from it and every one is
     // checked for null (pugixml's empty node) before use; names are static NUL-terminated.
     unsafe {
         let desc = (api.get_desc)(info);
         if desc.is_null() {
-            return labels;
+            return (labels, units);
         }
         let channels = (api.child)(desc, c"channels".as_ptr());
         if channels.is_null() {
-            return labels;
+            return (labels, units);
         }
         let mut ch = (api.child)(channels, c"channel".as_ptr());
         while !ch.is_null() {
             labels.push(c_string((api.child_value_n)(ch, c"label".as_ptr())));
+            units.push(c_string((api.child_value_n)(ch, c"unit".as_ptr())));
             ch = (api.next_sibling_n)(ch, c"channel".as_ptr());
         }
     }
-    labels
+    (labels, units)
 }
 
 /// A subscription to one stream, with LSL's clock synchronisation and dejittering on: every

@@ -95,6 +95,15 @@ impl LslSource {
             } else {
                 (1..=i.n_channels()).map(|c| format!("ch{c}")).collect()
             },
+            // As the outlet declares them; none stated (or not one per channel) stays unstated.
+            ch_units: if i.channel_units().len() == i.n_channels() {
+                i.channel_units()
+                    .iter()
+                    .map(|u| crate::recording::units::normalise(u))
+                    .collect()
+            } else {
+                vec![String::new(); i.n_channels()]
+            },
         };
         if info.sfreq_hz.is_nan() || info.sfreq_hz <= 0.0 {
             return Err(SourceError::Live {

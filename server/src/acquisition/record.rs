@@ -45,6 +45,21 @@ pub fn record(
     out: &Path,
 ) -> Result<RecordSummary, RecordError> {
     let info = source.info().clone();
+    let unstated: Vec<&str> = info
+        .ch_names
+        .iter()
+        .zip(&info.ch_units)
+        .filter(|(_, u)| u.is_empty())
+        .map(|(n, _)| n.as_str())
+        .collect();
+    if !unstated.is_empty() {
+        // Recorded as unstated, not guessed: `noir export bids` then asks for --assume-unit.
+        tracing::warn!(
+            stream = %info.name,
+            channels = %unstated.join(", "),
+            "the source states no unit for these channels; they are recorded without one"
+        );
+    }
     let mut xdf = XdfWriter::create(out)?;
     let eeg = xdf.add_stream(&StreamSpec {
         name: info.name.clone(),
@@ -53,7 +68,7 @@ pub fn record(
         channel_count: info.n_channels,
         nominal_srate_hz: info.sfreq_hz,
         channel_labels: info.ch_names.clone(),
-        unit: "volts".into(),
+        channel_units: info.ch_units.clone(),
         source_id: info.name.clone(),
         created_at_s: 0.0,
     })?;

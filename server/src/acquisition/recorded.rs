@@ -119,6 +119,7 @@ impl RecordedResponses {
             n_channels: n_ch,
             sfreq_hz: self.set.sfreq_hz,
             ch_names: self.set.ch_names.clone(),
+            ch_units: crate::recording::units::uniform(&self.set.unit(), n_ch),
         };
         Replay::new(info, frames, markers, chunk_s, t0_us, pace)
     }

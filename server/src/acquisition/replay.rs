@@ -8,6 +8,7 @@ use thiserror::Error;
 
 use crate::recording::TrialSet;
 use crate::recording::edf::EdfRecording;
+use crate::recording::units;
 
 /// What a stream carries.
 #[derive(Debug, Clone, PartialEq)]
@@ -16,6 +17,10 @@ pub struct StreamInfo {
     pub n_channels: usize,
     pub sfreq_hz: f64,
     pub ch_names: Vec<String>,
+    /// The unit of each channel as the source states it (`n_channels` long; voltages in the
+    /// XDF spelling, [`crate::recording::units::normalise`]), `""` where it states none: never
+    /// guessed, so an exporter can refuse what it cannot scale.
+    pub ch_units: Vec<String>,
 }
 
 /// An event inside a stream (an EDF+ annotation, a trial onset), on the server clock.
@@ -196,6 +201,11 @@ impl Replay {
             n_channels,
             sfreq_hz,
             ch_names: signals.iter().map(|(_, s)| s.label.clone()).collect(),
+            // The samples are in the file's physical units, each signal's own.
+            ch_units: signals
+                .iter()
+                .map(|(_, s)| units::normalise(&s.physical_dimension))
+                .collect(),
         };
         Self::new(info, frames, markers, chunk_s, t0_us, pace)
     }
@@ -227,6 +237,7 @@ impl Replay {
             n_channels: n_ch,
             sfreq_hz: set.sfreq_hz,
             ch_names: set.ch_names.clone(),
+            ch_units: units::uniform(&set.unit(), n_ch),
         };
         Self::new(info, frames, markers, chunk_s, t0_us, pace)
     }
@@ -310,6 +321,23 @@ mod tests {
             kind: "mi".into(),
             meta: serde_json::Map::new(),
         }
+    }
+
+    #[test]
+    fn trial_units_come_from_the_npz_metadata_and_are_never_guessed() {
+        let units = |meta: serde_json::Value| {
+            let mut set = two_trials();
+            set.meta = meta.as_object().cloned().unwrap_or_default();
+            Replay::from_trials(&set, 0.04, 0, Pace::AsFastAsPossible)
+                .map(|r| r.info().ch_units.clone())
+                .unwrap_or_default()
+        };
+        assert_eq!(units(serde_json::json!({"units": "V"})), ["volts", "volts"]);
+        assert_eq!(units(serde_json::json!({"units": "uV"})), ["microvolts"; 2]);
+        // A note instead of a unit stays what it is (no consumer reads it as a voltage).
+        let note = "file units (amplitude scale unknown, see PROVENANCE)";
+        assert_eq!(units(serde_json::json!({ "units": note })), [note; 2]);
+        assert_eq!(units(serde_json::json!({})), ["", ""]);
     }
 
     #[test]

@@ -390,6 +390,8 @@ impl ReplayParticipant {
             n_channels: mi.n_channels,
             sfreq_hz: fs,
             ch_names: mi.ch_names.clone(),
+            // The SSVEP trials are scaled to the MI set's amplitude, so they share its unit.
+            ch_units: crate::recording::units::uniform(&mi.unit(), mi.n_channels),
         };
         let emg_weight: Vec<f64> = mi.ch_names.iter().map(|n| emg_weight(n)).collect();
         let x_mi = mi.x.clone();

@@ -268,6 +268,7 @@ impl Simulator {
             n_channels: config.ch_names.len(),
             sfreq_hz: config.sfreq_hz,
             ch_names: config.ch_names.clone(),
+            ch_units: crate::recording::units::uniform("volts", config.ch_names.len()),
         };
         let weights = config.ch_names.iter().map(|n| weights(n)).collect();
         let fs = config.sfreq_hz;

@@ -108,10 +108,8 @@ impl EegWindow {
 
 #[derive(Debug)]
 struct State {
+    /// The open stream; its `ch_units` are the units of the ring's samples.
     info: Option<StreamInfo>,
-    /// What the samples are in: `volts` (the simulator, files), or `""` when the source does
-    /// not say (LSL, by convention µV).
-    unit: &'static str,
     ring: Option<StreamRing>,
     events: VecDeque<TimedEvent>,
     last_seq: u64,
@@ -131,7 +129,6 @@ impl EegStream {
             spec: spec.to_owned(),
             state: Mutex::new(State {
                 info: None,
-                unit: "",
                 ring: None,
                 events: VecDeque::new(),
                 last_seq: 0,
@@ -150,11 +147,6 @@ impl EegStream {
     /// The configured source (`eeg.source`).
     pub fn spec(&self) -> &str {
         &self.spec
-    }
-
-    /// The unit of the samples: `volts`, or `""` when the source does not say.
-    pub fn unit(&self) -> &'static str {
-        self.lock().unit
     }
 
     /// What the open stream carries, if one is open.
@@ -244,22 +236,23 @@ impl EegStream {
     #[cfg(test)]
     pub(crate) fn holding(info: &StreamInfo, frames: &[f32], t_us: &[i64]) -> Self {
         let stream = Self::new("test");
-        stream.opened(info, "volts", 0);
+        stream.opened(info, 0);
         if let Some(ring) = stream.lock().ring.as_mut() {
             let _ = ring.push(frames, t_us);
         }
         stream
     }
 
-    /// A source opened: a ring for its shape (the old one kept when the shape is the same, so
-    /// a reconnect is a gap in one ring rather than a new ring).
-    fn opened(&self, info: &StreamInfo, unit: &'static str, t_server_us: i64) {
+    /// A source opened: a ring for its shape (the old one kept when the shape and the units
+    /// are the same, so a reconnect is a gap in one ring rather than a new ring, and one ring
+    /// never mixes units).
+    fn opened(&self, info: &StreamInfo, t_server_us: i64) {
         let mut state = self.lock();
-        state.unit = unit;
-        let same = state
-            .info
-            .as_ref()
-            .is_some_and(|old| old.n_channels == info.n_channels && old.sfreq_hz == info.sfreq_hz);
+        let same = state.info.as_ref().is_some_and(|old| {
+            old.n_channels == info.n_channels
+                && old.sfreq_hz == info.sfreq_hz
+                && old.ch_units == info.ch_units
+        });
         if !same {
             state.ring = Some(StreamRing::new(info.n_channels, info.sfreq_hz, RING_S));
         }
@@ -354,7 +347,7 @@ impl Acquire {
         let mut key = 0u64;
         let mut last_info: Option<StreamInfo> = None;
         while !self.stopped() {
-            let (mut source, unit) = match self.open() {
+            let mut source = match self.open() {
                 Ok(opened) => opened,
                 Err(detail) => {
                     let repeat = last_failure
@@ -386,12 +379,30 @@ impl Acquire {
             retry = Duration::from_secs(1);
             last_failure = None;
             let info = source.info().clone();
-            self.stream.opened(&info, unit, self.clock.now_us());
+            self.stream.opened(&info, self.clock.now_us());
+            let unstated: Vec<&str> = info
+                .ch_names
+                .iter()
+                .zip(&info.ch_units)
+                .filter(|(_, u)| u.is_empty())
+                .map(|(n, _)| n.as_str())
+                .collect();
+            if !unstated.is_empty() {
+                // Recorded as unstated; `noir export bids` then needs --assume-unit.
+                self.log(
+                    LogLevel::Warn,
+                    format!(
+                        "EEG source {}: no unit stated for channels {}; recorded without one",
+                        self.spec,
+                        unstated.join(", ")
+                    ),
+                );
+            }
             // The same stream again (a replay starting over, a source reopened) continues its
             // recorded stream; another one gets its own.
             if last_info.as_ref() != Some(&info) {
                 key += 1;
-                self.recorder.eeg_opened(key, &info, unit, &self.spec);
+                self.recorder.eeg_opened(key, &info, &self.spec);
                 last_info = Some(info.clone());
             }
             self.log(
@@ -429,8 +440,8 @@ impl Acquire {
         }
     }
 
-    /// Open the configured source on the server clock; with the unit its samples are in.
-    fn open(&self) -> Result<(Box<dyn Source>, &'static str), String> {
+    /// Open the configured source on the server clock (its info carries the channels' units).
+    fn open(&self) -> Result<Box<dyn Source>, String> {
         let spec = self.spec.as_str();
         let t0_us = self.clock.now_us();
         if spec == "sim" {
@@ -445,7 +456,7 @@ impl Acquire {
                 feed: Arc::clone(&self.feed),
                 stop: Arc::clone(&self.stop),
             };
-            return Ok((Box::new(paced), "volts"));
+            return Ok(Box::new(paced));
         }
         if spec == "replay" {
             let participant = self.replay_participant(t0_us)?;
@@ -456,7 +467,7 @@ impl Acquire {
                 feed: Arc::clone(&self.feed),
                 stop: Arc::clone(&self.stop),
             };
-            return Ok((Box::new(paced), "volts"));
+            return Ok(Box::new(paced));
         }
         if let Some(query) = spec.strip_prefix("lsl:") {
             let lsl = Lsl::load_default().map_err(|e| e.to_string())?;
@@ -466,11 +477,10 @@ impl Acquire {
             // decoder (what `noir record --check` says, enforced while serving).
             crate::acquisition::check::stream_matches(source.info(), &self.eeg)
                 .map_err(|e| format!("refused: {e} (set the amplifier, or [eeg] in the config)"))?;
-            // LSL carries no unit we could trust; leave it unstated.
-            return Ok((Box::new(source), ""));
+            return Ok(Box::new(source));
         }
         if let Some(path) = spec.strip_prefix("file:") {
-            return open_file(Path::new(path), t0_us).map(|s| (s, "volts"));
+            return open_file(Path::new(path), t0_us);
         }
         Err("expected sim, replay, file:PATH or lsl:PROP=VALUE".into())
     }

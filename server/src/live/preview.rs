@@ -12,6 +12,7 @@ use noir_protocol::session::EegPreview;
 use super::eeg::EegStream;
 use crate::config::EegConfig;
 use crate::hub::Hub;
+use crate::recording::units::VoltageUnit;
 
 /// How often new samples go out (20 messages a second; the page draws every frame).
 pub const PREVIEW_EVERY: Duration = Duration::from_millis(50);
@@ -39,18 +40,31 @@ pub fn preview_channels(ch_names: &[String], eeg: &EegConfig) -> Vec<usize> {
     picked
 }
 
-/// Channel-major rows of `picked`, pairs averaged, scaled by `scale`.
-pub fn decimate(data: &[f64], n_channels: usize, picked: &[usize], scale: f64) -> Vec<Vec<f32>> {
+/// Channel-major rows of `picked`, pairs averaged, channel `c` scaled by `scale(c)`.
+pub fn decimate(
+    data: &[f64],
+    n_channels: usize,
+    picked: &[usize],
+    scale: impl Fn(usize) -> f64,
+) -> Vec<Vec<f32>> {
     let n = data.len() / n_channels.max(1);
     picked
         .iter()
         .map(|&c| {
+            let scale = scale(c);
             data[c * n..(c + 1) * n]
                 .chunks_exact(2)
                 .map(|p| ((p[0] + p[1]) * 0.5 * scale) as f32)
                 .collect()
         })
         .collect()
+}
+
+/// µV per sample unit of `unit`; a unit that is not a voltage (or none) is drawn as it is:
+/// the preview only draws, and the source's missing unit was logged when it opened.
+fn microvolts_per_unit(unit: Option<&String>) -> f64 {
+    unit.and_then(|u| VoltageUnit::parse(u))
+        .map_or(1.0, VoltageUnit::microvolts_per_unit)
 }
 
 /// Send the traces until the server shuts down.
@@ -83,8 +97,9 @@ pub async fn run(hub: Arc<Hub>, eeg: Arc<EegStream>, config: EegConfig) {
             continue;
         };
         let picked = preview_channels(&window.ch_names, &config);
-        let scale = if eeg.unit() == "volts" { 1e6 } else { 1.0 };
-        let samples_uv = decimate(&window.data, window.n_channels(), &picked, scale);
+        let samples_uv = decimate(&window.data, window.n_channels(), &picked, |c| {
+            microvolts_per_unit(info.ch_units.get(c))
+        });
         sent_to_us = Some(window.start_us + (window_s * 1e6).round() as i64);
         hub.send_to_experimenters(&ServerMessage::EegPreview {
             preview: EegPreview {
@@ -105,7 +120,7 @@ mod tests {
     fn pairs_are_averaged_per_channel() {
         // 2 channels x 4 samples, channel-major.
         let data = [1.0, 3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 40.0];
-        let rows = decimate(&data, 2, &[1, 0], 2.0);
+        let rows = decimate(&data, 2, &[1, 0], |_| 2.0);
         assert_eq!(rows, vec![vec![30.0, 70.0], vec![4.0, 12.0]]);
     }
 }

@@ -81,7 +81,6 @@ enum Record {
     EegOpened {
         key: u64,
         info: StreamInfo,
-        unit: String,
         source_id: String,
     },
     Eeg {
@@ -320,11 +319,11 @@ impl Recorder {
     }
 
     /// A (new) EEG stream `key` opened with `info`; its samples follow with [`Recorder::eeg`].
-    pub fn eeg_opened(&self, key: u64, info: &StreamInfo, unit: &str, source_id: &str) {
+    /// Its channels' units (`info.ch_units`) go into the stream header.
+    pub fn eeg_opened(&self, key: u64, info: &StreamInfo, source_id: &str) {
         self.put(Record::EegOpened {
             key,
             info: info.clone(),
-            unit: unit.to_owned(),
             source_id: source_id.to_owned(),
         });
     }
@@ -418,7 +417,7 @@ impl XdfFile {
             channel_count: labels.len(),
             nominal_srate_hz: 0.0,
             channel_labels: labels,
-            unit: String::new(),
+            channel_units: Vec::new(),
             created_at_s: 0.0,
         })?;
         self.frames.insert(client_id, id);
@@ -449,7 +448,6 @@ impl XdfFile {
             Record::EegOpened {
                 key,
                 info,
-                unit,
                 source_id,
             } => {
                 let id = self.add(&StreamSpec {
@@ -459,7 +457,7 @@ impl XdfFile {
                     channel_count: info.n_channels,
                     nominal_srate_hz: info.sfreq_hz,
                     channel_labels: info.ch_names.clone(),
-                    unit,
+                    channel_units: info.ch_units.clone(),
                     source_id,
                     created_at_s: 0.0,
                 })?;

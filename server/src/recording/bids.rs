@@ -3,8 +3,15 @@
 //! Writes `dataset_description.json`, `participants.tsv`/`.json`, a README when there is none,
 //! and under `sub-S/[ses-E/]eeg/` the EDF+ data file (our [`super::edf_write`]; its annotation
 //! signal repeats the events), `_eeg.json`, `_channels.tsv`, `_events.tsv` and `_events.json`.
-//! Samples go into the EDF in µV (volts do not fit the 8-character range fields); event onsets
-//! are seconds from the first EEG sample, on the XDF stream clock.
+//! Samples go into the EDF in µV (volts do not fit the 8-character range fields), scaled from
+//! each channel's own unit in the XDF (`desc/channels/channel/unit`: volts, millivolts,
+//! microvolts or nanovolts, in the spellings of [`super::units::VoltageUnit::parse`]); event
+//! onsets are seconds from the first EEG sample, on the XDF stream clock.
+//!
+//! **Units are never guessed.** A channel whose unit is not a voltage is refused, naming the
+//! file, stream, channel and unit. A channel with no unit (an LSL outlet that declares none) is
+//! refused too, unless [`BidsOptions::assume_unit`] (`--assume-unit uV`) says what the unstated
+//! ones are; the channels it was applied to are listed in [`BidsExport::assumed_unit`].
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -14,6 +21,7 @@ use thiserror::Error;
 
 use super::edf::EdfAnnotation;
 use super::edf_write::{self, EdfOut, EdfSignalOut, EdfWriteError};
+use super::units::VoltageUnit;
 use super::xdf::{self, XdfError, XdfValues};
 use super::xml::Element;
 
@@ -32,6 +40,29 @@ pub enum BidsError {
         stream: String,
         detail: String,
     },
+    #[error(
+        "{}: the EEG stream {stream:?}, channel {channel} ({label:?}) states no unit; pass --assume-unit (V, mV, uV or nV) if you know what it is",
+        path.display()
+    )]
+    NoUnit {
+        path: PathBuf,
+        stream: String,
+        channel: usize,
+        label: String,
+    },
+    #[error(
+        "{}: the EEG stream {stream:?}, channel {channel} ({label:?}) has unit {unit:?}, not a voltage (V, mV, uV or nV)",
+        path.display()
+    )]
+    Unit {
+        path: PathBuf,
+        stream: String,
+        channel: usize,
+        label: String,
+        unit: String,
+    },
+    #[error("--assume-unit {value:?}: not a voltage unit (V, mV, uV, nV, or volts ... nanovolts)")]
+    AssumeUnit { value: String },
     #[error("--{entity} {value:?}: a BIDS label is letters and digits only{extra}")]
     Label {
         entity: &'static str,
@@ -67,6 +98,9 @@ pub struct BidsOptions {
     pub format: DataFormat,
     /// Replace this recording's files when the subject folder already holds files.
     pub overwrite: bool,
+    /// The unit of the channels whose XDF header states none (`--assume-unit`); `None`: such a
+    /// channel is refused. Never overrides a stated unit.
+    pub assume_unit: Option<String>,
 }
 
 impl Default for BidsOptions {
@@ -80,6 +114,7 @@ impl Default for BidsOptions {
             reference: "n/a".into(),
             format: DataFormat::Edf,
             overwrite: false,
+            assume_unit: None,
         }
     }
 }
@@ -98,6 +133,8 @@ pub struct BidsExport {
     /// Markers before the first or after the last EEG sample, left out.
     pub events_outside: usize,
     pub line_hz: f64,
+    /// Labels of the channels exported in [`BidsOptions::assume_unit`] (they stated none).
+    pub assumed_unit: Vec<String>,
 }
 
 /// Export the session in `xdf_path` into the BIDS dataset at `out` (created if missing).
@@ -116,6 +153,14 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
             extra: " (a run is a number)",
         });
     }
+    let assume_unit = match &opts.assume_unit {
+        None => None,
+        Some(value) => Some(
+            VoltageUnit::parse(value).ok_or_else(|| BidsError::AssumeUnit {
+                value: value.clone(),
+            })?,
+        ),
+    };
     let file = xdf::read_xdf(xdf_path)?;
     let eeg = file
         .streams
@@ -151,14 +196,6 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
     }
     let sfreq_hz = eeg.nominal_srate_hz;
     let header = Element::parse(&eeg.header_xml).map_err(|e| bad(format!("header: {e}")))?;
-    let unit = eeg.channel_units.first().cloned().unwrap_or_default();
-    let to_uv = match unit.to_ascii_lowercase().as_str() {
-        "" | "v" | "volt" | "volts" => 1e6,
-        "mv" | "millivolt" | "millivolts" => 1e3,
-        "uv" | "µv" | "microvolt" | "microvolts" => 1.0,
-        "nv" | "nanovolt" | "nanovolts" => 1e-3,
-        other => return Err(bad(format!("has unit {other:?}; volts are expected"))),
-    };
     let value = |k: usize| -> f64 { eeg.values.f64_at(k).unwrap_or(f64::NAN) };
     if matches!(eeg.values, XdfValues::Strings(_)) {
         return Err(bad("holds strings, not samples".into()));
@@ -172,6 +209,30 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
                 .unwrap_or_else(|| format!("EEG{:03}", c + 1))
         })
         .collect();
+    // µV per stored value, channel by channel, from the unit each states.
+    let mut to_uv = Vec::with_capacity(n_ch);
+    let mut assumed_unit = Vec::new();
+    for (c, label) in labels.iter().enumerate() {
+        let stated = eeg.channel_units.get(c).map_or("", |u| u.trim());
+        let unit = if stated.is_empty() {
+            assumed_unit.push(label.clone());
+            assume_unit.ok_or_else(|| BidsError::NoUnit {
+                path: xdf_path.to_owned(),
+                stream: eeg.name.clone(),
+                channel: c,
+                label: label.clone(),
+            })?
+        } else {
+            VoltageUnit::parse(stated).ok_or_else(|| BidsError::Unit {
+                path: xdf_path.to_owned(),
+                stream: eeg.name.clone(),
+                channel: c,
+                label: label.clone(),
+                unit: stated.to_owned(),
+            })?
+        };
+        to_uv.push(unit.microvolts_per_unit());
+    }
 
     // Events: every Markers stream, onsets from the first EEG sample.
     let t0 = eeg.timestamps_s[0];
@@ -235,7 +296,7 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
             physical_dimension: "uV".into(),
             transducer: String::new(),
             prefiltering: String::new(),
-            samples: (0..n).map(|k| value(k * n_ch + c) * to_uv).collect(),
+            samples: (0..n).map(|k| value(k * n_ch + c) * to_uv[c]).collect(),
         })
         .collect();
     let start = Element::parse(&file.file_header_xml)
@@ -317,6 +378,7 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
         events: events.len(),
         events_outside: outside,
         line_hz,
+        assumed_unit,
     })
 }
 

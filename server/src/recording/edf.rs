@@ -92,13 +92,7 @@ impl EdfSignal {
 
     /// Factor from the physical dimension to volts, for the voltage units EDF files use.
     pub fn volts_per_unit(&self) -> Option<f64> {
-        match self.physical_dimension.as_str() {
-            "V" => Some(1.0),
-            "mV" => Some(1e-3),
-            "uV" | "µV" | "\u{3bc}V" => Some(1e-6),
-            "nV" => Some(1e-9),
-            _ => None,
-        }
+        super::units::VoltageUnit::parse(&self.physical_dimension).map(|u| u.volts_per_unit())
     }
 }
 

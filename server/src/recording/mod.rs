@@ -6,6 +6,7 @@ pub mod convert;
 pub mod edf;
 pub mod edf_write;
 pub mod npz;
+pub mod units;
 pub mod xdf;
 pub mod xml;
 
@@ -66,6 +67,17 @@ impl TrialSet {
 
     pub fn n_classes(&self) -> usize {
         self.class_names.len()
+    }
+
+    /// The unit of the samples from `meta.units` ([`units::normalise`]d: `V` reads as
+    /// `volts`); `""` when the metadata states none. A free-text note (`"file units (amplitude
+    /// scale unknown)"`) is kept as stated, which no consumer takes for a voltage.
+    pub fn unit(&self) -> String {
+        self.meta
+            .get("units")
+            .and_then(serde_json::Value::as_str)
+            .map(units::normalise)
+            .unwrap_or_default()
     }
 
     /// Mains frequency from `meta.line_freq`, if the recording states one.

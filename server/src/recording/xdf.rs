@@ -120,8 +120,9 @@ pub struct StreamSpec {
     pub nominal_srate_hz: f64,
     /// Empty, or one label per channel (written to `desc/channels/channel/label`).
     pub channel_labels: Vec<String>,
-    /// Unit of every channel (`desc/channels/channel/unit`), e.g. `"microvolts"`; empty for none.
-    pub unit: String,
+    /// Empty, or the unit of each channel (`desc/channels/channel/unit`), e.g. `"microvolts"`;
+    /// a `""` entry writes no `<unit>` for that channel (the source states none).
+    pub channel_units: Vec<String>,
     /// Where the stream comes from (the LSL source id, or ours); empty for none.
     pub source_id: String,
     /// When the stream was created, seconds on the stream's clock (`created_at`).
@@ -138,7 +139,7 @@ impl StreamSpec {
             channel_count: 1,
             nominal_srate_hz: 0.0,
             channel_labels: Vec::new(),
-            unit: String::new(),
+            channel_units: Vec::new(),
             source_id: String::new(),
             created_at_s,
         }
@@ -802,6 +803,16 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
             ),
         ));
     }
+    if !spec.channel_units.is_empty() && spec.channel_units.len() != spec.channel_count {
+        return Err(bad(
+            "channel_units",
+            format!(
+                "has {} units for {} channels (give none or one per channel)",
+                spec.channel_units.len(),
+                spec.channel_count
+            ),
+        ));
+    }
     let stream_type = xml_text(name, "stream_type", &spec.stream_type)?;
     let mut xml = format!(
         "<?xml version=\"1.0\"?><info><name>{}</name><type>{stream_type}</type><channel_count>{}</channel_count><nominal_srate>{}</nominal_srate><channel_format>{}</channel_format><created_at>{}</created_at>",
@@ -816,8 +827,7 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
         xml.push_str(&format!("<source_id>{source_id}</source_id>"));
     }
     xml.push_str("<desc>");
-    if !spec.channel_labels.is_empty() || !spec.unit.is_empty() {
-        let unit = xml_text(name, "unit", &spec.unit)?;
+    if !spec.channel_labels.is_empty() || spec.channel_units.iter().any(|u| !u.is_empty()) {
         xml.push_str("<channels>");
         for c in 0..spec.channel_count {
             xml.push_str("<channel>");
@@ -825,7 +835,8 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
                 let label = xml_text(name, "channel_labels", label)?;
                 xml.push_str(&format!("<label>{label}</label>"));
             }
-            if !unit.is_empty() {
+            if let Some(unit) = spec.channel_units.get(c).filter(|u| !u.is_empty()) {
+                let unit = xml_text(name, "channel_units", unit)?;
                 xml.push_str(&format!("<unit>{unit}</unit>"));
             }
             xml.push_str(&format!("<type>{stream_type}</type></channel>"));
@@ -1293,7 +1304,7 @@ mod tests {
             channel_count: 2,
             nominal_srate_hz: 250.0,
             channel_labels: vec!["O1".into(), "x&y".into()],
-            unit: "microvolts".into(),
+            channel_units: vec!["microvolts".into(); 2],
             source_id: "src".into(),
             created_at_s: 0.0,
         };

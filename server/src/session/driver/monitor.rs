@@ -213,6 +213,7 @@ mod tests {
             n_channels: 2,
             sfreq_hz: 250.0,
             ch_names: vec!["C3".into(), "C4".into()],
+            ch_units: vec!["volts".into(); 2],
         };
         EegStream::holding(&info, data, t_us)
     }
