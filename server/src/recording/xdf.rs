@@ -1,6 +1,7 @@
-//! XDF 1.0 writer (and a small reader for our own files): one file per session, every stream of
-//! it (EEG, protocol markers, the participant page's frame log, decoder outputs) with its clock
-//! offsets.
+//! XDF 1.0 writer (and a reader for our own files and other writers' numeric and string
+//! streams, integers included): one file per session, every stream of it (EEG with each
+//! channel's unit, protocol markers, the participant page's frame log, decoder outputs) with its
+//! clock offsets. Header XML is read with [`super::xml`], by path.
 //!
 //! Hand-written on purpose: the only Rust XDF crate on crates.io (`xdf` 0.1) reads and does not
 //! write, and the format is small. After the magic `XDF:` the file is a sequence of chunks, each
