@@ -92,6 +92,9 @@ pub struct EegWindow {
     pub start_us: i64,
     pub sfreq_hz: f64,
     pub ch_names: Vec<String>,
+    /// The unit of each channel's samples, as the source states it (`""`: none stated); a
+    /// decoder with absolute thresholds must know it.
+    pub ch_units: Vec<String>,
     /// Channel-major `(n_channels, n_samples)`, as the ring gives it.
     pub data: Vec<f64>,
 }
@@ -165,6 +168,7 @@ impl EegStream {
             start_us,
             sfreq_hz: info.sfreq_hz,
             ch_names: info.ch_names.clone(),
+            ch_units: info.ch_units.clone(),
             data,
         })
     }
@@ -182,6 +186,7 @@ impl EegStream {
             start_us,
             sfreq_hz: info.sfreq_hz,
             ch_names: info.ch_names.clone(),
+            ch_units: info.ch_units.clone(),
             data,
         })
     }
@@ -782,5 +787,36 @@ impl<S: Participant> Source for PacedSim<S> {
             std::thread::sleep(Duration::from_micros(wait_us.clamp(1, 20_000) as u64));
         }
         self.sim.next_chunk()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn info(ch_units: &[&str]) -> StreamInfo {
+        StreamInfo {
+            name: "amp".into(),
+            n_channels: 2,
+            sfreq_hz: 100.0,
+            ch_names: vec!["C3".into(), "C4".into()],
+            ch_units: ch_units.iter().map(|u| u.to_string()).collect(),
+        }
+    }
+
+    #[test]
+    fn windows_carry_the_units_and_a_unit_change_renews_the_ring() {
+        let t_us: Vec<i64> = (0..100).map(|k| k * 10_000).collect();
+        let stream = EegStream::holding(&info(&["microvolts", ""]), &[1.0; 200], &t_us);
+        let w = stream.latest(0.5).unwrap();
+        assert_eq!(w.ch_units, ["microvolts", ""]);
+        // Reopened in the same shape and units: the ring (and its samples) is kept.
+        stream.opened(&info(&["microvolts", ""]), 1_000_000);
+        assert!(stream.latest(0.5).is_ok());
+        // Other units: a new, empty ring, so old and new samples never mix.
+        stream.opened(&info(&["volts", "volts"]), 1_000_000);
+        assert!(stream.latest(0.5).is_err());
+        assert_eq!(stream.info().unwrap().ch_units, ["volts", "volts"]);
     }
 }

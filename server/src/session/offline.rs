@@ -139,6 +139,7 @@ fn simulate(sim: &SimConfig, sequence: &Sequence) -> Result<Vec<Trial>, SourceEr
                 start_us: w.start_offset_us,
                 sfreq_hz: fs,
                 ch_names: names.clone(),
+                ch_units: source.info().ch_units.clone(),
                 data,
             };
             (window, Ok(eeg))

@@ -263,6 +263,7 @@ fn hand_trials(n_per_class: usize, trial_s: f64) -> Vec<super::models::Trial> {
             let eeg = EegWindow {
                 start_us,
                 sfreq_hz: fs,
+                ch_units: vec!["volts".into(); names.len()],
                 ch_names: names.clone(),
                 data,
             };

@@ -149,6 +149,7 @@ mod tests {
             start_us: 0,
             sfreq_hz,
             ch_names: (0..n_channels).map(|k| format!("C{k}")).collect(),
+            ch_units: vec!["volts".into(); n_channels],
             data,
         }
     }
