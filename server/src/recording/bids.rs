@@ -3,8 +3,15 @@
 //! Writes `dataset_description.json`, `participants.tsv`/`.json`, a README when there is none,
 //! and under `sub-S/[ses-E/]eeg/` the EDF+ data file (our [`super::edf_write`]; its annotation
 //! signal repeats the events), `_eeg.json`, `_channels.tsv`, `_events.tsv` and `_events.json`.
-//! Samples go into the EDF in µV (volts do not fit the 8-character range fields); event onsets
-//! are seconds from the first EEG sample, on the XDF stream clock.
+//! Samples go into the EDF in µV (volts do not fit the 8-character range fields), scaled from
+//! each channel's own unit in the XDF (`desc/channels/channel/unit`: volts, millivolts,
+//! microvolts or nanovolts, in the spellings of [`super::units::VoltageUnit::parse`]); event
+//! onsets are seconds from the first EEG sample, on the XDF stream clock.
+//!
+//! **Units are never guessed.** A channel whose unit is not a voltage is refused, naming the
+//! file, stream, channel and unit. A channel with no unit (an LSL outlet that declares none) is
+//! refused too, unless [`BidsOptions::assume_unit`] (`--assume-unit uV`) says what the unstated
+//! ones are; the channels it was applied to are listed in [`BidsExport::assumed_unit`].
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -14,7 +21,9 @@ use thiserror::Error;
 
 use super::edf::EdfAnnotation;
 use super::edf_write::{self, EdfOut, EdfSignalOut, EdfWriteError};
+use super::units::VoltageUnit;
 use super::xdf::{self, XdfError, XdfValues};
+use super::xml::Element;
 
 /// Why a session could not be exported.
 #[derive(Debug, Error)]
@@ -31,6 +40,29 @@ pub enum BidsError {
         stream: String,
         detail: String,
     },
+    #[error(
+        "{}: the EEG stream {stream:?}, channel {channel} ({label:?}) states no unit; pass --assume-unit (V, mV, uV or nV) if you know what it is",
+        path.display()
+    )]
+    NoUnit {
+        path: PathBuf,
+        stream: String,
+        channel: usize,
+        label: String,
+    },
+    #[error(
+        "{}: the EEG stream {stream:?}, channel {channel} ({label:?}) has unit {unit:?}, not a voltage (V, mV, uV or nV)",
+        path.display()
+    )]
+    Unit {
+        path: PathBuf,
+        stream: String,
+        channel: usize,
+        label: String,
+        unit: String,
+    },
+    #[error("--assume-unit {value:?}: not a voltage unit (V, mV, uV, nV, or volts ... nanovolts)")]
+    AssumeUnit { value: String },
     #[error("--{entity} {value:?}: a BIDS label is letters and digits only{extra}")]
     Label {
         entity: &'static str,
@@ -66,6 +98,9 @@ pub struct BidsOptions {
     pub format: DataFormat,
     /// Replace this recording's files when the subject folder already holds files.
     pub overwrite: bool,
+    /// The unit of the channels whose XDF header states none (`--assume-unit`); `None`: such a
+    /// channel is refused. Never overrides a stated unit.
+    pub assume_unit: Option<String>,
 }
 
 impl Default for BidsOptions {
@@ -79,6 +114,7 @@ impl Default for BidsOptions {
             reference: "n/a".into(),
             format: DataFormat::Edf,
             overwrite: false,
+            assume_unit: None,
         }
     }
 }
@@ -97,6 +133,8 @@ pub struct BidsExport {
     /// Markers before the first or after the last EEG sample, left out.
     pub events_outside: usize,
     pub line_hz: f64,
+    /// Labels of the channels exported in [`BidsOptions::assume_unit`] (they stated none).
+    pub assumed_unit: Vec<String>,
 }
 
 /// Export the session in `xdf_path` into the BIDS dataset at `out` (created if missing).
@@ -115,6 +153,14 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
             extra: " (a run is a number)",
         });
     }
+    let assume_unit = match &opts.assume_unit {
+        None => None,
+        Some(value) => Some(
+            VoltageUnit::parse(value).ok_or_else(|| BidsError::AssumeUnit {
+                value: value.clone(),
+            })?,
+        ),
+    };
     let file = xdf::read_xdf(xdf_path)?;
     let eeg = file
         .streams
@@ -149,21 +195,8 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
         )));
     }
     let sfreq_hz = eeg.nominal_srate_hz;
-    let unit = tag(&eeg.header_xml, "unit").unwrap_or_default();
-    let to_uv = match unit.to_ascii_lowercase().as_str() {
-        "" | "v" | "volt" | "volts" => 1e6,
-        "mv" | "millivolt" | "millivolts" => 1e3,
-        "uv" | "µv" | "microvolt" | "microvolts" => 1.0,
-        "nv" | "nanovolt" | "nanovolts" => 1e-3,
-        other => return Err(bad(format!("has unit {other:?}; volts are expected"))),
-    };
-    let value = |k: usize| -> f64 {
-        match &eeg.values {
-            XdfValues::F32(v) => f64::from(v[k]),
-            XdfValues::F64(v) => v[k],
-            XdfValues::Strings(_) => f64::NAN,
-        }
-    };
+    let header = Element::parse(&eeg.header_xml).map_err(|e| bad(format!("header: {e}")))?;
+    let value = |k: usize| -> f64 { eeg.values.f64_at(k).unwrap_or(f64::NAN) };
     if matches!(eeg.values, XdfValues::Strings(_)) {
         return Err(bad("holds strings, not samples".into()));
     }
@@ -176,6 +209,30 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
                 .unwrap_or_else(|| format!("EEG{:03}", c + 1))
         })
         .collect();
+    // µV per stored value, channel by channel, from the unit each states.
+    let mut to_uv = Vec::with_capacity(n_ch);
+    let mut assumed_unit = Vec::new();
+    for (c, label) in labels.iter().enumerate() {
+        let stated = eeg.channel_units.get(c).map_or("", |u| u.trim());
+        let unit = if stated.is_empty() {
+            assumed_unit.push(label.clone());
+            assume_unit.ok_or_else(|| BidsError::NoUnit {
+                path: xdf_path.to_owned(),
+                stream: eeg.name.clone(),
+                channel: c,
+                label: label.clone(),
+            })?
+        } else {
+            VoltageUnit::parse(stated).ok_or_else(|| BidsError::Unit {
+                path: xdf_path.to_owned(),
+                stream: eeg.name.clone(),
+                channel: c,
+                label: label.clone(),
+                unit: stated.to_owned(),
+            })?
+        };
+        to_uv.push(unit.microvolts_per_unit());
+    }
 
     // Events: every Markers stream, onsets from the first EEG sample.
     let t0 = eeg.timestamps_s[0];
@@ -207,7 +264,7 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
     events.sort_by(|a, b| a.onset_s.total_cmp(&b.onset_s));
     let line_hz = opts
         .line_hz
-        .or_else(|| tag(&eeg.header_xml, "line_freq").and_then(|v| v.parse().ok()))
+        .or_else(|| header.text_at(&["desc", "line_freq"])?.parse().ok())
         .unwrap_or(50.0);
 
     // Where the files go.
@@ -239,11 +296,12 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
             physical_dimension: "uV".into(),
             transducer: String::new(),
             prefiltering: String::new(),
-            samples: (0..n).map(|k| value(k * n_ch + c) * to_uv).collect(),
+            samples: (0..n).map(|k| value(k * n_ch + c) * to_uv[c]).collect(),
         })
         .collect();
-    let start = tag(&file.file_header_xml, "datetime")
-        .and_then(|d| parse_datetime(&d))
+    let start = Element::parse(&file.file_header_xml)
+        .ok()
+        .and_then(|h| parse_datetime(h.text_at(&["datetime"])?))
         .unwrap_or_else(now_utc);
     let data_file = eeg_dir.join(format!("{stem}_eeg.edf"));
     let written = edf_write::write(
@@ -320,6 +378,7 @@ pub fn export(xdf_path: &Path, out: &Path, opts: &BidsOptions) -> Result<BidsExp
         events: events.len(),
         events_outside: outside,
         line_hz,
+        assumed_unit,
     })
 }
 
@@ -412,14 +471,6 @@ fn tsv(s: &str) -> String {
         .collect()
 }
 
-/// Text of the first `<name>...</name>` element in `xml`, trimmed.
-fn tag(xml: &str, name: &str) -> Option<String> {
-    let open = format!("<{name}>");
-    let start = xml.find(&open)? + open.len();
-    let end = xml[start..].find(&format!("</{name}>"))? + start;
-    Some(xml[start..end].trim().to_owned())
-}
-
 /// `YYYY-MM-DDThh:mm:ss[...]` into its six parts.
 fn parse_datetime(s: &str) -> Option<(i64, u32, u32, u32, u32, u32)> {
     let num = |a: usize, b: usize| s.get(a..b).and_then(|x| x.parse::<u32>().ok());
@@ -466,13 +517,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn datetimes_and_tags_parse() {
+    fn datetimes_parse() {
         assert_eq!(
             parse_datetime("2024-03-02T10:20:30Z"),
             Some((2024, 3, 2, 10, 20, 30))
         );
         assert_eq!(parse_datetime("garbage"), None);
-        assert_eq!(tag("<a><unit> volts </unit></a>", "unit").unwrap(), "volts");
         let (y, m, d, ..) = now_utc();
         assert!(y >= 2024 && (1..=12).contains(&m) && (1..=31).contains(&d));
     }

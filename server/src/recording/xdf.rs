@@ -1,6 +1,7 @@
-//! XDF 1.0 writer (and a small reader for our own files): one file per session, every stream of
-//! it (EEG, protocol markers, the participant page's frame log, decoder outputs) with its clock
-//! offsets.
+//! XDF 1.0 writer (and a reader for our own files and other writers' numeric and string
+//! streams, integers included): one file per session, every stream of it (EEG with each
+//! channel's unit, protocol markers, the participant page's frame log, decoder outputs) with its
+//! clock offsets. Header XML is read with [`super::xml`], by path.
 //!
 //! Hand-written on purpose: the only Rust XDF crate on crates.io (`xdf` 0.1) reads and does not
 //! write, and the format is small. After the magic `XDF:` the file is a sequence of chunks, each
@@ -43,6 +44,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use thiserror::Error;
 
+use super::xml::Element;
+
 /// The four bytes every XDF file starts with.
 pub const MAGIC: &[u8; 4] = b"XDF:";
 /// Content of a Boundary chunk, fixed by the XDF 1.0 specification.
@@ -68,6 +71,12 @@ pub enum ChannelFormat {
     Double64,
     /// UTF-8 strings, one per channel per sample (`string`): markers, JSON events.
     String,
+    /// Little-endian two's-complement integers (`int8` ... `int64`), as amplifiers that send
+    /// raw counts declare; read (as pyxdf reads them), not written by [`XdfWriter`].
+    Int8,
+    Int16,
+    Int32,
+    Int64,
 }
 
 impl ChannelFormat {
@@ -77,6 +86,10 @@ impl ChannelFormat {
             Self::Float32 => "float32",
             Self::Double64 => "double64",
             Self::String => "string",
+            Self::Int8 => "int8",
+            Self::Int16 => "int16",
+            Self::Int32 => "int32",
+            Self::Int64 => "int64",
         }
     }
 
@@ -85,6 +98,10 @@ impl ChannelFormat {
             "float32" => Some(Self::Float32),
             "double64" => Some(Self::Double64),
             "string" => Some(Self::String),
+            "int8" => Some(Self::Int8),
+            "int16" => Some(Self::Int16),
+            "int32" => Some(Self::Int32),
+            "int64" => Some(Self::Int64),
             _ => None,
         }
     }
@@ -104,8 +121,9 @@ pub struct StreamSpec {
     pub nominal_srate_hz: f64,
     /// Empty, or one label per channel (written to `desc/channels/channel/label`).
     pub channel_labels: Vec<String>,
-    /// Unit of every channel (`desc/channels/channel/unit`), e.g. `"microvolts"`; empty for none.
-    pub unit: String,
+    /// Empty, or the unit of each channel (`desc/channels/channel/unit`), e.g. `"microvolts"`;
+    /// a `""` entry writes no `<unit>` for that channel (the source states none).
+    pub channel_units: Vec<String>,
     /// Where the stream comes from (the LSL source id, or ours); empty for none.
     pub source_id: String,
     /// When the stream was created, seconds on the stream's clock (`created_at`).
@@ -122,7 +140,7 @@ impl StreamSpec {
             channel_count: 1,
             nominal_srate_hz: 0.0,
             channel_labels: Vec::new(),
-            unit: String::new(),
+            channel_units: Vec::new(),
             source_id: String::new(),
             created_at_s,
         }
@@ -743,6 +761,18 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
         field,
         detail,
     };
+    if !matches!(
+        spec.channel_format,
+        ChannelFormat::Float32 | ChannelFormat::Double64 | ChannelFormat::String
+    ) {
+        return Err(bad(
+            "channel_format",
+            format!(
+                "is {}; the writer writes float32, double64 and string streams (integer ones are only read)",
+                spec.channel_format.xdf_name()
+            ),
+        ));
+    }
     if spec.channel_count == 0 || u32::try_from(spec.channel_count).is_err() {
         return Err(bad(
             "channel_count",
@@ -774,6 +804,16 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
             ),
         ));
     }
+    if !spec.channel_units.is_empty() && spec.channel_units.len() != spec.channel_count {
+        return Err(bad(
+            "channel_units",
+            format!(
+                "has {} units for {} channels (give none or one per channel)",
+                spec.channel_units.len(),
+                spec.channel_count
+            ),
+        ));
+    }
     let stream_type = xml_text(name, "stream_type", &spec.stream_type)?;
     let mut xml = format!(
         "<?xml version=\"1.0\"?><info><name>{}</name><type>{stream_type}</type><channel_count>{}</channel_count><nominal_srate>{}</nominal_srate><channel_format>{}</channel_format><created_at>{}</created_at>",
@@ -788,8 +828,7 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
         xml.push_str(&format!("<source_id>{source_id}</source_id>"));
     }
     xml.push_str("<desc>");
-    if !spec.channel_labels.is_empty() || !spec.unit.is_empty() {
-        let unit = xml_text(name, "unit", &spec.unit)?;
+    if !spec.channel_labels.is_empty() || spec.channel_units.iter().any(|u| !u.is_empty()) {
         xml.push_str("<channels>");
         for c in 0..spec.channel_count {
             xml.push_str("<channel>");
@@ -797,7 +836,8 @@ fn stream_header_xml(spec: &StreamSpec) -> Result<String, XdfError> {
                 let label = xml_text(name, "channel_labels", label)?;
                 xml.push_str(&format!("<label>{label}</label>"));
             }
-            if !unit.is_empty() {
+            if let Some(unit) = spec.channel_units.get(c).filter(|u| !u.is_empty()) {
+                let unit = xml_text(name, "channel_units", unit)?;
                 xml.push_str(&format!("<unit>{unit}</unit>"));
             }
             xml.push_str(&format!("<type>{stream_type}</type></channel>"));
@@ -862,12 +902,49 @@ fn utc_datetime(t: SystemTime) -> String {
     )
 }
 
-/// Values of one stream as read back, `(n_samples, channel_count)` sample-major.
+/// Values of one stream as read back, `(n_samples, channel_count)` sample-major, in the
+/// stream's own format (integers as stored: no scaling).
 #[derive(Debug, Clone, PartialEq)]
 pub enum XdfValues {
     F32(Vec<f32>),
     F64(Vec<f64>),
     Strings(Vec<String>),
+    I8(Vec<i8>),
+    I16(Vec<i16>),
+    I32(Vec<i32>),
+    I64(Vec<i64>),
+}
+
+impl XdfValues {
+    /// How many values (samples x channels).
+    pub fn len(&self) -> usize {
+        match self {
+            Self::F32(v) => v.len(),
+            Self::F64(v) => v.len(),
+            Self::Strings(v) => v.len(),
+            Self::I8(v) => v.len(),
+            Self::I16(v) => v.len(),
+            Self::I32(v) => v.len(),
+            Self::I64(v) => v.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Value `k` as f64 (exact except for int64 beyond 2^53); `None` for strings or past the end.
+    pub fn f64_at(&self, k: usize) -> Option<f64> {
+        match self {
+            Self::F32(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::F64(v) => v.get(k).copied(),
+            Self::Strings(_) => None,
+            Self::I8(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::I16(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::I32(v) => v.get(k).map(|&x| f64::from(x)),
+            Self::I64(v) => v.get(k).map(|&x| x as f64),
+        }
+    }
 }
 
 /// One stream of a file read by [`read_xdf`].
@@ -879,8 +956,11 @@ pub struct XdfStream {
     pub channel_format: ChannelFormat,
     pub channel_count: usize,
     pub nominal_srate_hz: f64,
-    /// `desc/channels/channel/label`, in order (empty when the header has none).
+    /// `desc/channels/channel/label`, one per `<channel>` element in order (empty when the
+    /// header has no `desc/channels`; `""` for a channel without one).
     pub channel_labels: Vec<String>,
+    /// `desc/channels/channel/unit`, like `channel_labels` (`""`: the channel states none).
+    pub channel_units: Vec<String>,
     /// The StreamHeader XML as written.
     pub header_xml: String,
     pub timestamps_s: Vec<f64>,
@@ -901,9 +981,9 @@ pub struct XdfFile {
     pub truncated_at: Option<u64>,
 }
 
-/// Read an XDF file with float32, double64 or string streams (what [`XdfWriter`] writes),
-/// tolerating a torn last chunk. Other damage, and other channel formats, are errors naming
-/// the byte offset.
+/// Read an XDF file with float32, double64, string or int8 / int16 / int32 / int64 streams (the
+/// formats of the specification and of pyxdf), tolerating a torn last chunk. Other damage, and
+/// other channel formats, are errors naming the byte offset.
 pub fn read_xdf(path: impl AsRef<Path>) -> Result<XdfFile, XdfError> {
     let path = path.as_ref();
     let data = std::fs::read(path).map_err(|cause| XdfError::Io {
@@ -1010,13 +1090,15 @@ pub fn read_xdf(path: impl AsRef<Path>) -> Result<XdfFile, XdfError> {
 }
 
 fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
-    let field = |tag: &str| xml_field(&xml, tag).unwrap_or_default();
+    let root = Element::parse(&xml).map_err(|e| format!("stream {id}: header: {e}"))?;
+    let field = |name: &str| root.text_at(&[name]).unwrap_or_default();
     let format_name = field("channel_format");
-    let channel_format = ChannelFormat::from_xdf_name(&format_name).ok_or_else(|| {
-        format!("stream {id}: channel_format {format_name:?} is not float32, double64 or string")
+    let channel_format = ChannelFormat::from_xdf_name(format_name).ok_or_else(|| {
+        format!(
+            "stream {id}: channel_format {format_name:?} is not float32, double64, string, int8, int16, int32 or int64"
+        )
     })?;
     let channel_count = field("channel_count")
-        .trim()
         .parse::<usize>()
         .ok()
         .filter(|&n| n > 0)
@@ -1027,7 +1109,6 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
             )
         })?;
     let nominal_srate_hz = field("nominal_srate")
-        .trim()
         .parse::<f64>()
         .ok()
         .filter(|r| r.is_finite() && *r >= 0.0)
@@ -1037,16 +1118,20 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
                 field("nominal_srate")
             )
         })?;
-    let mut channel_labels = Vec::new();
-    let mut rest = xml.as_str();
-    while let Some(label) = xml_field(rest, "label") {
-        channel_labels.push(label);
-        let after = rest
-            .find("</label>")
-            .map_or(rest.len(), |i| i + "</label>".len());
-        rest = &rest[after..];
-    }
-    let (name, stream_type) = (field("name"), field("type"));
+    // Only `desc/channels/channel` describes channels (fiducials, a cap's own labels do not).
+    let channels: Vec<&Element> = root
+        .at(&["desc", "channels"])
+        .map(|c| c.children_named("channel").collect())
+        .unwrap_or_default();
+    let of_channels = |name: &str| -> Vec<String> {
+        channels
+            .iter()
+            .map(|c| c.text_at(&[name]).unwrap_or_default().to_owned())
+            .collect()
+    };
+    let channel_labels = of_channels("label");
+    let channel_units = of_channels("unit");
+    let (name, stream_type) = (field("name").to_owned(), field("type").to_owned());
     Ok(XdfStream {
         id,
         name,
@@ -1055,12 +1140,17 @@ fn parse_stream_header(id: u32, xml: String) -> Result<XdfStream, String> {
         channel_count,
         nominal_srate_hz,
         channel_labels,
+        channel_units,
         header_xml: xml,
         timestamps_s: Vec::new(),
         values: match channel_format {
             ChannelFormat::Float32 => XdfValues::F32(Vec::new()),
             ChannelFormat::Double64 => XdfValues::F64(Vec::new()),
             ChannelFormat::String => XdfValues::Strings(Vec::new()),
+            ChannelFormat::Int8 => XdfValues::I8(Vec::new()),
+            ChannelFormat::Int16 => XdfValues::I16(Vec::new()),
+            ChannelFormat::Int32 => XdfValues::I32(Vec::new()),
+            ChannelFormat::Int64 => XdfValues::I64(Vec::new()),
         },
         clock_offsets: Vec::new(),
         footer_xml: None,
@@ -1091,25 +1181,14 @@ fn read_samples(chunk: &mut Cursor<'_>, stream: &mut XdfStream, last_ts: &mut f6
                     let len = usize::try_from(chunk.varlen()?).ok()?;
                     v.push(String::from_utf8_lossy(chunk.take(len)?).into_owned());
                 }
+                XdfValues::I8(v) => v.push(i8::from_le_bytes(chunk.take(1)?.try_into().ok()?)),
+                XdfValues::I16(v) => v.push(i16::from_le_bytes(chunk.take(2)?.try_into().ok()?)),
+                XdfValues::I32(v) => v.push(i32::from_le_bytes(chunk.take(4)?.try_into().ok()?)),
+                XdfValues::I64(v) => v.push(i64::from_le_bytes(chunk.take(8)?.try_into().ok()?)),
             }
         }
     }
     Some(())
-}
-
-/// Text of the first `<tag>...</tag>` in `xml`, unescaped; `None` when absent.
-fn xml_field(xml: &str, tag: &str) -> Option<String> {
-    let open = format!("<{tag}>");
-    let start = xml.find(&open)? + open.len();
-    let end = start + xml[start..].find(&format!("</{tag}>"))?;
-    Some(
-        xml[start..end]
-            .replace("&lt;", "<")
-            .replace("&gt;", ">")
-            .replace("&quot;", "\"")
-            .replace("&apos;", "'")
-            .replace("&amp;", "&"),
-    )
 }
 
 /// Little-endian reads that say `None` at the end of the data instead of panicking.
@@ -1160,6 +1239,7 @@ impl<'a> Cursor<'a> {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
 
     #[test]
@@ -1181,6 +1261,58 @@ mod tests {
         let t = UNIX_EPOCH + Duration::from_secs(951_782_400 + 3661); // 2000-02-29 01:01:01
         assert_eq!(utc_datetime(t), "2000-02-29T01:01:01Z");
         assert_eq!(utc_datetime(UNIX_EPOCH), "1970-01-01T00:00:00Z");
+    }
+
+    /// A LabRecorder-style header: the cap's fiducials have labels too, and only the
+    /// channels' count (the old text search took Nasion, LPA and RPA as channels 3 to 5).
+    #[test]
+    fn fiducial_labels_are_not_channels() {
+        let xml = "<?xml version=\"1.0\"?><info><name>amp &amp; cap</name><type>EEG</type>\
+            <channel_count>2</channel_count><nominal_srate>500</nominal_srate>\
+            <channel_format>float32</channel_format><desc>\
+            <channels><channel><label>Cz</label><unit>microvolts</unit><type>EEG</type></channel>\
+            <channel><label> Pz </label><type>EEG</type></channel></channels>\
+            <cap><name>easycap</name><labelscheme>10-20</labelscheme></cap>\
+            <fiducials><fiducial><label>Nasion</label><location><X>0</X></location></fiducial>\
+            <fiducial><label>LPA</label></fiducial><fiducial><label>RPA</label></fiducial>\
+            </fiducials></desc></info>";
+        let s = parse_stream_header(7, xml.to_owned()).unwrap();
+        assert_eq!(s.name, "amp & cap");
+        assert_eq!(s.channel_labels, ["Cz", "Pz"]);
+        assert_eq!(s.channel_units, ["microvolts", ""]);
+        assert_eq!((s.channel_count, s.nominal_srate_hz), (2, 500.0));
+        // Fiducials alone: no channel labels at all.
+        let only_fiducials = xml.replace(
+            &xml[xml.find("<channels>").unwrap()..xml.find("<cap>").unwrap()],
+            "",
+        );
+        let s = parse_stream_header(7, only_fiducials).unwrap();
+        assert!(s.channel_labels.is_empty(), "{:?}", s.channel_labels);
+    }
+
+    #[test]
+    fn a_malformed_header_is_refused() {
+        let err = parse_stream_header(3, "<info><name>x</info>".into()).unwrap_err();
+        assert!(err.contains("stream 3: header: malformed XML"), "{err}");
+    }
+
+    #[test]
+    fn a_written_header_reads_back() {
+        let spec = StreamSpec {
+            name: "a<b>&\"c\"".into(),
+            stream_type: "EEG".into(),
+            channel_format: ChannelFormat::Float32,
+            channel_count: 2,
+            nominal_srate_hz: 250.0,
+            channel_labels: vec!["O1".into(), "x&y".into()],
+            channel_units: vec!["microvolts".into(); 2],
+            source_id: "src".into(),
+            created_at_s: 0.0,
+        };
+        let s = parse_stream_header(1, stream_header_xml(&spec).unwrap()).unwrap();
+        assert_eq!(s.name, spec.name);
+        assert_eq!(s.channel_labels, spec.channel_labels);
+        assert_eq!(s.channel_units, ["microvolts", "microvolts"]);
     }
 
     #[test]

@@ -149,6 +149,7 @@ mod tests {
             start_us: 0,
             sfreq_hz,
             ch_names: (0..n_channels).map(|k| format!("C{k}")).collect(),
+            ch_units: vec!["volts".into(); n_channels],
             data,
         }
     }
@@ -213,6 +214,7 @@ mod tests {
             n_channels: 2,
             sfreq_hz: 250.0,
             ch_names: vec!["C3".into(), "C4".into()],
+            ch_units: vec!["volts".into(); 2],
         };
         EegStream::holding(&info, data, t_us)
     }
