@@ -179,7 +179,7 @@ pub fn start_ros2_with_camera(task: &Task, ros: &RosConfig) -> Result<StandIn, S
                 let sim = sim.lock().unwrap_or_else(PoisonError::into_inner);
                 franka_scene(&sim, &table, &mut hulls).0
             };
-            stand_in._camera = Some(CameraThread::start(camera, franka_view(), render, ros)?);
+            stand_in._camera = Some(CameraThread::start(camera, &franka_view(), render, ros)?);
             Ok(stand_in)
         }
         TaskRobot::Tiago => {
@@ -197,7 +197,7 @@ pub fn start_ros2_with_camera(task: &Task, ros: &RosConfig) -> Result<StandIn, S
                 let state = sim.lock().unwrap_or_else(PoisonError::into_inner).state();
                 tiago_scene(&state, v.clone()).0
             };
-            stand_in._camera = Some(CameraThread::start(camera, view, render, ros)?);
+            stand_in._camera = Some(CameraThread::start(camera, &view, render, ros)?);
             Ok(stand_in)
         }
     }
@@ -254,7 +254,7 @@ impl CameraThread {
     /// `view`, every [`CAMERA_PERIOD`].
     fn start(
         mut camera: Camera,
-        view: View,
+        view: &View,
         mut scene: impl FnMut() -> CameraScene + Send + 'static,
         ros: &RosConfig,
     ) -> Result<CameraThread, StandInError> {
