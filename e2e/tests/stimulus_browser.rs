@@ -1,14 +1,20 @@
 //! The participant page's stimuli in headless Chromium, checked from outside the page.
 //!
 //! The participant page follows the server: the photosensitivity warning until acknowledged,
-//! flicker on the scene's masks (frame time printed at 1920x1080), MI calibration onsets within
-//! one frame of plan, the cursor moving as commanded, and Escape stopping everything.
+//! flicker on the scene's masks (frame time printed at 1920x1080), MI calibration onsets on the
+//! first frame presented at their planned time, the cursor moving as commanded, and Escape
+//! stopping everything.
 //!
 //! The photodiode test pattern runs for 10 s in each mode while an independent probe reads the
 //! canvas's pixels on every animation frame (drawImage of the stimulus canvas, not the page's
 //! own log). Each quadrant's spectral peak must sit at its assigned frequency within 0.05 Hz,
-//! and the page's frame log must agree with the probe on which frames were drawn and what they
-//! showed.
+//! every logged frame must carry the wave's value at its refresh index (square) or presentation
+//! time (sine), and the page's frame log must agree with the probe on which frames were drawn and
+//! what they showed.
+//!
+//! Nothing here asserts how fast the machine is (issue 17: two loaded cores drop frames): frame
+//! rates and onset latencies are printed, and what is asserted holds at any frame rate: the
+//! wave on each frame's refresh index, the frames' order, and which frame a screen starts on.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)] // test code
 
@@ -23,7 +29,7 @@ use noir_frontend::render::scene::image_rect;
 use noir_protocol::stimulus::{CursorAxis, CursorPosition, FlickerMode, MiCue};
 use noir_protocol::{ClientMessage, ControlCommand, Role};
 use noir_server::stimulus::Stimulus;
-use noir_server::stimulus::log::{RunOutcome, RunRecord};
+use noir_server::stimulus::log::{LoggedFrame, RunOutcome, RunRecord};
 use noir_stimulus::spectrum::peak_hz;
 use serde::Deserialize;
 
@@ -67,6 +73,8 @@ struct Probe {
 #[derive(Debug, Deserialize)]
 struct PageLog {
     t_raf_ms: Vec<f64>,
+    t_present_ms: Vec<f64>,
+    refresh_index: Vec<u64>,
     intensities: Vec<Vec<f64>>,
 }
 
@@ -140,18 +148,23 @@ fn check_pattern(mode: &str, probe: &Probe, log: &PageLog, report: &PageReport) 
         report.peaks_hz
     );
     assert_eq!(report.n_frames, n_log);
-    assert!(n_log > 450, "{mode}: only {n_log} frames in 10 s");
+    assert!(n_log > 1, "{mode}: no frames logged");
+    assert_eq!(log.refresh_index.len(), n_log);
+    assert_eq!(log.t_present_ms.len(), n_log);
+    let refresh_hz = report.refresh_hz.expect("the page measured its refresh");
+    let n_refreshes = log.refresh_index[n_log - 1] + 1;
+    eprintln!(
+        "{mode}: presented {n_log} of {n_refreshes} refreshes ({:.1} fps at {refresh_hz:.2} Hz)",
+        n_log as f64 * 1e3 / (log.t_raf_ms[n_log - 1] - log.t_raf_ms[0])
+    );
+    check_wave(mode, log, refresh_hz);
 
     // The probe's view only: spectral peak of each quadrant's red channel over the pattern.
     let t_end = log.t_raf_ms[n_log - 1];
     let idx: Vec<usize> = (0..probe.t_ms.len())
         .filter(|&i| probe.t_ms[i] <= t_end)
         .collect();
-    assert!(
-        idx.len() > 450,
-        "{mode}: the probe saw only {} frames",
-        idx.len()
-    );
+    assert!(!idx.is_empty(), "{mode}: the probe saw no frames");
     let times_s: Vec<f64> = idx.iter().map(|&i| probe.t_ms[i] * 1e-3).collect();
     for (q, &f) in NOIR_HZ.iter().enumerate() {
         let x: Vec<f64> = idx.iter().map(|&i| probe.rgb[i][q]).collect();
@@ -231,6 +244,52 @@ fn check_pattern(mode: &str, probe: &Probe, log: &PageLog, report: &PageReport) 
     );
 }
 
+/// The page's log frame by frame, at whatever frame rate it ran: frames in order, each refresh
+/// at most once, and each target's intensity the wave's value on that frame: square, on while
+/// the refresh index is in the first half of a cycle of `refresh / f` frames; sine, at the
+/// frame's presentation time since the first frame.
+fn check_wave(mode: &str, log: &PageLog, refresh_hz: f64) {
+    assert_eq!(
+        log.refresh_index[0], 0,
+        "{mode}: the pattern starts at refresh 0"
+    );
+    for k in 1..log.t_raf_ms.len() {
+        assert!(
+            log.t_raf_ms[k] > log.t_raf_ms[k - 1]
+                && log.t_present_ms[k] > log.t_present_ms[k - 1]
+                && log.refresh_index[k] > log.refresh_index[k - 1],
+            "{mode}: frame {k} out of order"
+        );
+    }
+    let t0_ms = log.t_present_ms[0];
+    let mut n_wrong = 0;
+    for (k, levels) in log.intensities.iter().enumerate() {
+        for (q, &f) in NOIR_HZ.iter().enumerate() {
+            let want = match mode {
+                "square" => {
+                    let n = (refresh_hz / f).round();
+                    let pos = (log.refresh_index[k] as f64).rem_euclid(n);
+                    if pos < n / 2.0 - 1e-9 { 1.0 } else { 0.0 }
+                }
+                _ => {
+                    let t_s = (log.t_present_ms[k] - t0_ms) * 1e-3;
+                    0.5 * (1.0 + (std::f64::consts::TAU * f * t_s).sin())
+                }
+            };
+            if (levels[q] - want).abs() > 1e-3 {
+                n_wrong += 1;
+                if n_wrong <= 5 {
+                    eprintln!(
+                        "{mode}: frame {k} (refresh {}) quadrant {q}: {} want {want}",
+                        log.refresh_index[k], levels[q]
+                    );
+                }
+            }
+        }
+    }
+    assert_eq!(n_wrong, 0, "{mode}: frames off the {mode} wave");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn photodiode_pattern_flickers_at_its_frequencies_in_both_modes() {
     require_frontend_bundle().unwrap();
@@ -280,6 +339,124 @@ async fn finished_run(stimulus: &Stimulus, kind: &str, timeout: Duration) -> Run
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+}
+
+/// Wait for the flicker run after `last_run` to be accepted (`None`) or refused (the reason).
+async fn started_or_refused(stimulus: &Stimulus, last_run: Option<u64>) -> Option<String> {
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let state = stimulus.with_log(|log| {
+            let run = log
+                .runs
+                .iter()
+                .filter(|r| last_run.is_none_or(|id| r.run_id > id))
+                .find(|r| r.kind.name() == "flicker")?;
+            match &run.outcome {
+                RunOutcome::Refused { reason } => Some(Some(reason.clone())),
+                _ if run.flicker.is_some() => Some(None),
+                _ => None,
+            }
+        });
+        if let Some(state) = state {
+            return state;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the flicker was neither started nor refused"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The frame log of the page that presented screen `seq`, once it holds `seq`'s first frame
+/// and, with `and_next`, a frame of the screen after it: frame logs arrive in order, so then
+/// every frame of `seq` is in. Waiting on the log, not a sleep, keeps this right on a slow page.
+async fn frames_through(
+    stimulus: &Stimulus,
+    seq: u32,
+    and_next: bool,
+    timeout: Duration,
+) -> Vec<LoggedFrame> {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        let frames = stimulus.with_log(|log| {
+            log.frames
+                .values()
+                .find(|ring| ring.iter().any(|f| f.screen_seq == seq))
+                .map(|ring| ring.iter().cloned().collect::<Vec<_>>())
+        });
+        if let Some(frames) = frames {
+            let first = frames.iter().position(|f| f.screen_seq == seq).unwrap();
+            if !and_next || frames[first..].iter().any(|f| f.screen_seq != seq) {
+                return frames;
+            }
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "screen #{seq}'s frames never all logged"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Seq of the newest screen the server sent.
+fn newest_seq(stimulus: &Stimulus) -> u32 {
+    stimulus.with_log(|log| log.screens.iter().next_back().map_or(0, |s| s.seq))
+}
+
+/// Wait for a screen newer than `after_seq` to be sent and drawn (a frame of it logged).
+async fn next_screen_drawn(stimulus: &Stimulus, after_seq: u32) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while newest_seq(stimulus) == after_seq {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no screen after #{after_seq}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    frames_through(
+        stimulus,
+        newest_seq(stimulus),
+        false,
+        Duration::from_secs(10),
+    )
+    .await;
+}
+
+/// Clock estimates can move between the presenter's decision and the frame log's conversion to
+/// server time; far below the half refresh a wrong frame would be off by.
+const CLOCK_TOLERANCE_US: i64 = 4_000;
+
+/// Screen `seq` (due at `at_us`) first appears on `frames[first]`: the first frame presented at
+/// or after its time (the presenter's rule: within half a refresh), so neither early nor a
+/// frame late. Returns how late that frame is presented after `at_us`, µs.
+fn check_onset(
+    frames: &[LoggedFrame],
+    first: usize,
+    at_us: i64,
+    period_us: f64,
+    what: &str,
+) -> i64 {
+    let due_us = at_us - (period_us / 2.0) as i64;
+    let t_first = frames[first].frame.t_present_server_us;
+    assert!(
+        t_first >= due_us - CLOCK_TOLERANCE_US,
+        "{what} shown early: frame at {t_first}, due {due_us}"
+    );
+    let prev = first.checked_sub(1).map(|i| &frames[i]);
+    let prev = prev.expect("a frame before the onset");
+    assert_eq!(
+        prev.frame.index + 1,
+        frames[first].frame.index,
+        "{what}: the frame before the onset is not in the log"
+    );
+    assert!(
+        prev.frame.t_present_server_us < due_us + CLOCK_TOLERANCE_US,
+        "{what} a frame late: frame {} at {} was already due ({due_us})",
+        prev.frame.index,
+        prev.frame.t_present_server_us
+    );
+    t_first - at_us
 }
 
 /// Centroid (x, y) of the pixels in `a` of the cursor colour that are not in `b`.
@@ -380,16 +557,30 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
     .await
     .unwrap();
 
-    // Flicker on the scene's 4 masks.
-    control(
-        &mut exp,
-        ControlCommand::StartFlicker {
-            freqs_hz: NOIR_HZ.to_vec(),
-            mode: FlickerMode::Square,
-            duration_s: 4.0,
-        },
-    )
-    .await;
+    // Flicker on the scene's 4 masks. The server measures the page's refresh first; a page
+    // starved of frames while it measures (two loaded cores) reads an irregular rate, and a
+    // square flicker is rightly refused then: asked again, up to 5 times, each refusal printed.
+    let mut n_refused = 0;
+    loop {
+        let last_run = stimulus.with_log(|log| log.runs.iter().map(|r| r.run_id).max());
+        control(
+            &mut exp,
+            ControlCommand::StartFlicker {
+                freqs_hz: NOIR_HZ.to_vec(),
+                mode: FlickerMode::Square,
+                duration_s: 4.0,
+            },
+        )
+        .await;
+        let refused = started_or_refused(&stimulus, last_run).await;
+        let Some(reason) = refused else { break };
+        n_refused += 1;
+        eprintln!("flicker refused ({n_refused}): {reason}");
+        assert!(
+            n_refused < 5 && reason.contains("refreshes at"),
+            "flicker refused: {reason}"
+        );
+    }
     b.wait_for(
         "flicker on screen",
         "return document.body.dataset.screen === 'flicker'",
@@ -406,25 +597,79 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
     let run = finished_run(&stimulus, "flicker", Duration::from_secs(10)).await;
     let flicker = run.flicker.expect("an accepted flicker");
     let presented: Vec<f64> = flicker.planned.iter().map(|p| p.presented_hz).collect();
-    assert!((presented[2] - 60.0 / 7.0).abs() < 0.01, "{presented:?}");
-    tokio::time::sleep(Duration::from_millis(600)).await; // the last frame-log batch
-    let counts = stimulus.with_log(|log| log.counts_for(flicker.seq));
-    eprintln!("flicker frames at the server: {counts:?}");
-    // Whether they came at 60 Hz is printed, not asserted: that depends on the machine's load.
-    assert!(counts.n_frames > 120, "{counts:?}");
-    let frames_ok = stimulus.with_log(|log| {
-        log.frames
-            .values()
-            .flat_map(|f| f.iter())
-            .filter(|f| f.screen_seq == flicker.seq)
-            .all(|f| f.frame.intensities.len() == 4)
-    });
+    let refresh_hz = flicker.refresh_hz[0].1;
+    eprintln!("flicker planned at {refresh_hz:.3} Hz refresh: {presented:?} Hz");
     assert!(
-        frames_ok,
-        "every logged flicker frame carries 4 intensities"
+        (presented[2] - refresh_hz / 7.0).abs() < 1e-6,
+        "8.57 Hz is 7 frames a cycle: {presented:?}"
     );
+    let period_us = 1e6 / refresh_hz;
+    let frames = frames_through(&stimulus, flicker.seq, true, Duration::from_secs(20)).await;
+    let first = frames
+        .iter()
+        .position(|f| f.screen_seq == flicker.seq)
+        .unwrap();
+    let end = first
+        + frames[first..]
+            .iter()
+            .position(|f| f.screen_seq != flicker.seq)
+            .unwrap();
+    let flick = &frames[first..end];
+    let counts = stimulus.with_log(|log| log.counts_for(flicker.seq));
+    // Whether they came at 60 Hz is printed, not asserted: that depends on the machine's load.
+    eprintln!(
+        "flicker frames at the server: {counts:?} ({} presented of {} refreshes)",
+        flick.len(),
+        flick.len() as u64 + counts.n_missed - u64::from(flick[0].frame.n_missed_before)
+    );
+    assert_eq!(counts.n_frames, flick.len() as u64, "{counts:?}");
+    // Every frame of the flicker: presented in order, each carrying every target's square wave
+    // at its refresh index (dropped refreshes counted, so the phase holds across them).
+    let mut k = 0u64;
+    for (i, f) in flick.iter().enumerate() {
+        if i > 0 {
+            let before = &flick[i - 1].frame;
+            assert_eq!(
+                f.frame.index,
+                before.index + 1,
+                "frames missing from the log"
+            );
+            assert!(f.frame.t_present_server_us > before.t_present_server_us);
+            k += 1 + u64::from(f.frame.n_missed_before);
+        }
+        assert_eq!(f.frame.intensities.len(), 4, "frame {i}: 4 intensities");
+        for (t, p) in flicker.targets.iter().zip(&flicker.planned) {
+            let n = (refresh_hz / p.presented_hz).round();
+            let offset = t.phase_rad / std::f64::consts::TAU * n;
+            let on = ((k as f64 + offset) / n).rem_euclid(1.0) < 0.5 - 1e-9;
+            let got = f.frame.intensities[t.object_index as usize];
+            assert_eq!(
+                f64::from(got),
+                if on { 1.0 } else { 0.0 },
+                "refresh {k} of the flicker: target {} ({} Hz)",
+                t.object_index,
+                p.presented_hz
+            );
+        }
+    }
+    // It starts and ends on the frames due at its onset and its end.
+    let late_on = check_onset(
+        &frames,
+        first,
+        flicker.onset_server_us,
+        period_us,
+        "flicker",
+    );
+    let late_off = check_onset(
+        &frames,
+        end,
+        flicker.end_server_us,
+        period_us,
+        "flicker end",
+    );
+    eprintln!("flicker on {late_on:+} µs, off {late_off:+} µs from plan");
 
-    // MI calibration: every onset within one frame of its plan.
+    // MI calibration: every onset on the first frame presented at its planned time.
     control(
         &mut exp,
         ControlCommand::RunMiCalibration {
@@ -435,33 +680,50 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
         },
     )
     .await;
-    let run = finished_run(&stimulus, "MI calibration", Duration::from_secs(40)).await;
+    let run = finished_run(&stimulus, "MI calibration", Duration::from_secs(60)).await;
     assert!(
         matches!(run.outcome, RunOutcome::Completed { .. }),
         "{run:?}"
     );
-    let refresh_us = 1e6 / 60.0;
+    let last_seq = run.steps.last().unwrap().seq;
+    let frames = frames_through(&stimulus, last_seq, false, Duration::from_secs(20)).await;
     let shown = stimulus.with_log(|log| log.shown.iter().cloned().collect::<Vec<_>>());
     let mut n_checked = 0;
-    for step in &run.steps {
+    for (j, step) in run.steps.iter().enumerate() {
         let s = shown
             .iter()
             .find(|s| s.seq == step.seq)
             .unwrap_or_else(|| panic!("step {step:?} never reported shown"));
-        let late_us = s.shown_server_us - step.at_server_us;
-        eprintln!(
-            "{:>6} planned {} shown {late_us:+} µs",
-            step.kind, step.at_server_us
-        );
-        assert!(
-            (late_us.abs() as f64) <= refresh_us,
-            "{} onset {late_us} µs off plan",
+        let first = frames
+            .iter()
+            .position(|f| f.screen_seq == step.seq)
+            .unwrap_or_else(|| panic!("step {step:?}: no frame of it logged"));
+        assert_eq!(
+            s.frame_index, frames[first].frame.index,
+            "{}: reported shown on another frame than it was drawn on",
             step.kind
+        );
+        if let Some(prev) = j.checked_sub(1).map(|i| &run.steps[i]) {
+            assert_eq!(
+                frames[first - 1].screen_seq,
+                prev.seq,
+                "{} follows {}",
+                step.kind,
+                prev.kind
+            );
+        }
+        let late_us = check_onset(&frames, first, step.at_server_us, period_us, step.kind);
+        eprintln!(
+            "{:>6} planned {} shown {:+} µs (frame presented {late_us:+} µs)",
+            step.kind,
+            step.at_server_us,
+            s.shown_server_us - step.at_server_us
         );
         n_checked += 1;
     }
     assert_eq!(n_checked, 2 * 3 + 2, "title, 2 × (ready, cue, rest), done");
 
+    let seq_before = newest_seq(&stimulus);
     // The cursor moves as commanded: its disc moves by half the image's width.
     control(
         &mut exp,
@@ -482,7 +744,9 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
     )
     .await
     .unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Once a frame of the screen is in the frame log, it was drawn.
+    next_screen_drawn(&stimulus, seq_before).await;
+    let seq_before = newest_seq(&stimulus);
     let shot_a = b.client.screenshot().await.unwrap();
     control(
         &mut exp,
@@ -493,7 +757,7 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
         },
     )
     .await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    next_screen_drawn(&stimulus, seq_before).await;
     let shot_b = b.client.screenshot().await.unwrap();
     let (a, w, h) = rgb_pixels(&shot_a);
     let (bb, _, _) = rgb_pixels(&shot_b);
@@ -531,13 +795,16 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
         .send_keys(&fantoccini::key::Key::Escape)
         .await
         .unwrap();
+    // A liveness bound only: what Escape stops is checked below, on the server's record.
+    let pressed = std::time::Instant::now();
     b.wait_for(
         "stopped on the page",
         "return document.body.dataset.screen === 'stopped'",
-        Duration::from_secs(2),
+        Duration::from_secs(20),
     )
     .await
     .unwrap();
+    eprintln!("Escape to the stopped screen seen: {:?}", pressed.elapsed());
     let run = finished_run(&stimulus, "EMG calibration", Duration::from_secs(5)).await;
     assert!(matches!(run.outcome, RunOutcome::Stopped { .. }), "{run:?}");
 

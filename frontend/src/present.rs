@@ -140,6 +140,12 @@ impl Presenter {
         }
     }
 
+    /// Refreshes since the running flicker's first frame, as its intensities were computed for
+    /// (`None` unless flickering): lets a frame log be checked against the wave frame by frame.
+    pub fn flicker_refresh(&self) -> Option<u64> {
+        self.flicker.as_ref().map(|f| f.k)
+    }
+
     /// The number a countdown shows now.
     pub fn countdown_left(&self) -> Option<u32> {
         self.countdown_left
@@ -374,6 +380,8 @@ mod tests {
         );
         // 7.5 Hz is 4 on, 4 off: frame 5 off, frame 9 (9 mod 8 = 1) on.
         assert_eq!((seen[4].1[1], seen[8].1[1]), (0.0, 1.0));
+        // The dropped frame is counted: the last frame is refresh 11 of the flicker.
+        assert_eq!(p.flicker_refresh(), Some(11));
     }
 
     #[test]

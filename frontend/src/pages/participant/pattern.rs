@@ -21,6 +21,8 @@ const MAX_FRAMES: usize = 36_000;
 struct PatternFrame {
     t_raf_us: i64,
     t_present_us: i64,
+    /// Refreshes since the pattern's first frame (the presenter's flicker clock).
+    refresh_index: u64,
     intensities: [f32; 4],
 }
 
@@ -28,6 +30,10 @@ struct PatternFrame {
 struct PatternLog<'a> {
     /// The rAF timestamps (ms, the page clock) of the drawn frames.
     t_raf_ms: Vec<f64>,
+    /// The estimated presentation times (ms, the page clock) the intensities were computed for.
+    t_present_ms: Vec<f64>,
+    /// Refreshes since the first frame: a dropped frame skips an index.
+    refresh_index: Vec<u64>,
     /// Per frame, the intensity of each target.
     intensities: Vec<&'a [f32]>,
 }
@@ -109,8 +115,14 @@ impl PatternRun {
         self.publish(&report);
     }
 
-    /// After a frame was drawn with these intensities.
-    pub fn after_frame(&mut self, t_raf_us: i64, t_present_us: i64, intensities: &[f32]) {
+    /// After a frame was drawn with these intensities, `refresh_index` refreshes into the flicker.
+    pub fn after_frame(
+        &mut self,
+        t_raf_us: i64,
+        t_present_us: i64,
+        refresh_index: u64,
+        intensities: &[f32],
+    ) {
         if self.done || intensities.is_empty() || self.frames.len() >= MAX_FRAMES {
             return;
         }
@@ -122,6 +134,7 @@ impl PatternRun {
         self.frames.push(PatternFrame {
             t_raf_us,
             t_present_us,
+            refresh_index,
             intensities: levels,
         });
     }
@@ -174,6 +187,12 @@ impl PatternRun {
                 .iter()
                 .map(|f| f.t_raf_us as f64 / 1e3)
                 .collect(),
+            t_present_ms: self
+                .frames
+                .iter()
+                .map(|f| f.t_present_us as f64 / 1e3)
+                .collect(),
+            refresh_index: self.frames.iter().map(|f| f.refresh_index).collect(),
             intensities: self.frames.iter().map(|f| &f.intensities[..n]).collect(),
         };
         match (serde_json::to_string(&log), serde_json::to_string(report)) {
