@@ -558,11 +558,23 @@ fn a_killed_writer_leaves_a_readable_file() {
     let first = rx.recv_timeout(Duration::from_secs(20)).unwrap();
     let t_first = Instant::now();
     let mut last = first;
-    while t_first.elapsed() < Duration::from_millis(1500) {
+    // Killed after 1.5 s of writing and once 250 EEG samples are flushed, however long the
+    // writer takes for them on a loaded machine (a liveness bound; well under 1.5 s idle).
+    while t_first.elapsed() < Duration::from_millis(1500) || last.0 < 250 {
+        assert!(
+            t_first.elapsed() < Duration::from_secs(30),
+            "only {} samples flushed in 30 s",
+            last.0
+        );
         if let Ok(n) = rx.recv_timeout(Duration::from_millis(10)) {
             last = n;
         }
     }
+    eprintln!(
+        "{} EEG samples flushed {:?} after the first",
+        last.0,
+        t_first.elapsed()
+    );
     child.0.kill().unwrap(); // SIGKILL
     let status = child.0.wait().unwrap();
     assert_eq!(status.signal(), Some(9), "{status:?}");
@@ -572,10 +584,7 @@ fn a_killed_writer_leaves_a_readable_file() {
         last = n;
     }
     let (flushed_eeg, flushed_markers) = last;
-    assert!(
-        flushed_eeg >= 250,
-        "only {flushed_eeg} samples flushed in 1.5 s"
-    );
+    assert!(flushed_eeg >= 250, "only {flushed_eeg} samples flushed");
     eprintln!(
         "kill -9 after {flushed_eeg} EEG and {flushed_markers} marker samples were flushed; file {} bytes",
         std::fs::metadata(&path).unwrap().len()

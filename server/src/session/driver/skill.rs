@@ -374,6 +374,70 @@ mod tests {
         assert!(!skill_of(&robot).is_running());
     }
 
+    /// Counts the robot time a skill moves after `asked` is set and before the robot is told to
+    /// halt: the stop latency on the robot's own clock, whatever the machine's load.
+    struct Watched {
+        sim: FrankaSim,
+        asked: Arc<AtomicBool>,
+        interrupted: bool,
+        moved_after_ask_s: Arc<Mutex<f64>>,
+    }
+
+    impl RobotBackend for Watched {
+        fn robot(&self) -> RobotKind {
+            self.sim.robot()
+        }
+        fn skill_schemas(&self) -> Vec<SkillSchema> {
+            self.sim.skill_schemas()
+        }
+        fn start_skill(&mut self, command: &SkillCommand) -> Result<(), SkillError> {
+            self.sim.start_skill(command)
+        }
+        fn advance(&mut self, duration_s: f64) -> SkillStatus {
+            if self.asked.load(Ordering::SeqCst) && !self.interrupted {
+                *self.moved_after_ask_s.lock().unwrap() += duration_s;
+            }
+            self.sim.advance(duration_s)
+        }
+        fn interrupt(&mut self) {
+            self.interrupted = true;
+            self.sim.interrupt();
+        }
+        fn state(&self) -> RobotState {
+            self.sim.state()
+        }
+    }
+
+    #[tokio::test]
+    async fn a_stop_request_lets_the_robot_move_at_most_one_tick_of_robot_time() {
+        // The safety bound on a virtual clock (issue 17): the session's wall-clock stop latency
+        // depends on the machine's load and is only printed by the e2e tests.
+        for _ in 0..20 {
+            let (sim, pick) = franka();
+            let asked = Arc::new(AtomicBool::new(false));
+            let moved = Arc::new(Mutex::new(0.0));
+            let robot = shared(Watched {
+                sim,
+                asked: Arc::clone(&asked),
+                interrupted: false,
+                moved_after_ask_s: Arc::clone(&moved),
+            });
+            let mut run = start(&robot, &pick, 30.0);
+            tokio::time::sleep(Duration::from_millis(30)).await;
+            assert!(skill_of(&robot).is_running());
+            asked.store(true, Ordering::SeqCst);
+            run.request_stop();
+            let end = run.finish().await;
+            assert_eq!(end.halt, Some(HaltCause::Requested));
+            assert!(!end.unconfirmed, "{end:?}");
+            let moved_s = *moved.lock().unwrap();
+            assert!(
+                moved_s <= TICK_S + 1e-12,
+                "moved {moved_s} s of robot time after the stop request"
+            );
+        }
+    }
+
     #[tokio::test]
     async fn dropping_a_running_skill_halts_the_robot() {
         let (sim, pick) = franka();
