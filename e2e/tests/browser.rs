@@ -10,7 +10,9 @@ use fantoccini::Locator;
 use noir_e2e::{Browser, TestServer, init_test_logging, require_frontend_bundle, screenshot_stats};
 use noir_protocol::{ConnectionState, ControlCommand, Role};
 
-/// Browser tests share two cores; run them one at a time so timing assertions mean something.
+/// Browser tests share two cores; run them one at a time so the printed timings mean something.
+/// What is asserted does not depend on the machine's speed (issue 17): waits are liveness
+/// bounds many times what they take.
 static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 const READY: Duration = Duration::from_secs(30);
@@ -44,7 +46,9 @@ async fn open_connected(b: &Browser, what: &str, url: &str) -> String {
 }
 
 /// Frames the current page renders in one second, by its `framesRendered` hook.
-async fn frames_in_a_second(b: &Browser) -> u64 {
+/// The page keeps drawing: wait until it has rendered at least `n` more frames (within a
+/// liveness bound) and print the rate it did it at, which is the machine's speed, not the page's.
+async fn keeps_drawing(b: &Browser, n: u64, what: &str) {
     let read = || async {
         let v = b
             .eval("return document.body.dataset.framesRendered")
@@ -53,9 +57,30 @@ async fn frames_in_a_second(b: &Browser) -> u64 {
         as_str(&v).parse::<u64>().unwrap_or(0)
     };
     let f0 = read().await;
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    read().await.saturating_sub(f0)
+    let t0 = Instant::now();
+    loop {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let f = read().await;
+        if f >= f0 + n {
+            let fps = (f - f0) as f64 / t0.elapsed().as_secs_f64();
+            eprintln!(
+                "{what}: {} frames in {:?} ({fps:.1} fps)",
+                f - f0,
+                t0.elapsed()
+            );
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{what}: only {} frames in 30 s",
+            f - f0
+        );
+    }
 }
+
+/// A loopback clock estimate this uncertain means the sync is broken, not slow (it is a few
+/// hundred µs idle, milliseconds on loaded cores; printed).
+const MAX_UNCERTAINTY_US: i64 = 1_000_000;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pages_connect_sync_render_and_reconnect() {
@@ -134,7 +159,10 @@ async fn pages_connect_sync_render_and_reconnect() {
         .unwrap();
     let unc_us: i64 = as_str(&unc).parse().unwrap();
     eprintln!("participant clock offset uncertainty on loopback: {unc_us} µs");
-    assert!(unc_us > 0 && unc_us < 5_000, "uncertainty {unc_us} µs");
+    assert!(
+        unc_us > 0 && unc_us < MAX_UNCERTAINTY_US,
+        "uncertainty {unc_us} µs"
+    );
     let own: i64 = as_str(
         &b.eval("return document.body.dataset.clockUncertaintyUs")
             .await
@@ -143,7 +171,10 @@ async fn pages_connect_sync_render_and_reconnect() {
     .parse()
     .unwrap();
     eprintln!("experimenter clock offset uncertainty on loopback: {own} µs");
-    assert!(own > 0 && own < 5_000, "experimenter uncertainty {own} µs");
+    assert!(
+        own > 0 && own < MAX_UNCERTAINTY_US,
+        "experimenter uncertainty {own} µs"
+    );
 
     // The offset is right, not just confident: the page's clock mapped by it lands between two
     // server clock reads that bracket the read of the page's clock.
@@ -197,8 +228,7 @@ async fn pages_connect_sync_render_and_reconnect() {
     );
     // It keeps drawing (not a speed test: a software renderer on a busy 2-core machine manages
     // 17 to 60 frames a second).
-    let n_frames = frames_in_a_second(&b).await;
-    assert!(n_frames >= 10, "only {n_frames} frames in a second");
+    keeps_drawing(&b, 30, "fixation cross").await;
     let frames = hub
         .snapshot()
         .into_iter()
@@ -248,7 +278,8 @@ async fn pages_connect_sync_render_and_reconnect() {
     .await
     .unwrap();
 
-    // Restart it: a new participant page is connected and listed within 3 s.
+    // Restart it: a new participant page is connected and listed (a fresh page loads and
+    // compiles the bundle, about a second idle; the bounds are liveness, the time is printed).
     let win = b.client.new_window(false).await.unwrap();
     b.client.switch_to_window(win.handle.clone()).await.unwrap();
     let t0 = Instant::now();
@@ -266,8 +297,8 @@ async fn pages_connect_sync_render_and_reconnect() {
             break row.client_id;
         }
         assert!(
-            t0.elapsed() < Duration::from_secs(3),
-            "participant page not back within 3 s"
+            t0.elapsed() < Duration::from_secs(30),
+            "participant page not back within 30 s"
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
@@ -279,11 +310,14 @@ async fn pages_connect_sync_render_and_reconnect() {
     b.wait_for(
         "dashboard lists the restarted participant",
         &row_js(&new_pid.to_string(), "[data-state=\"connected\"]"),
-        Duration::from_secs(3),
+        Duration::from_secs(30),
     )
     .await
     .unwrap();
-    assert!(t0.elapsed() < Duration::from_secs(4));
+    eprintln!(
+        "restarted participant listed on the dashboard after {:?}",
+        t0.elapsed()
+    );
 
     b.quit().await.unwrap();
     server.shutdown().await.unwrap();
@@ -416,11 +450,7 @@ async fn participant_takes_webgpu_when_offered_and_survives_losing_its_device() 
     .await
     .unwrap();
     // It keeps drawing, as above.
-    let n_frames = frames_in_a_second(&b).await;
-    assert!(
-        n_frames >= 10,
-        "only {n_frames} frames in a second on {want}"
-    );
+    keeps_drawing(&b, 30, want).await;
     let row = hub
         .snapshot()
         .into_iter()

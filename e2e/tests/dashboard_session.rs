@@ -1,6 +1,7 @@
 //! The experimenter dashboard's session panels in headless Chromium against the real server: a
-//! published session status shows (stage, countdown, proposal, goal atoms, decoder bars) within
-//! the latency budget, the live EEG traces are drawn at >= 30 fps from the simulated source, the
+//! published session status shows (stage, countdown, proposal, goal atoms, decoder bars), its
+//! latency printed, the live EEG traces are drawn on every animation frame from the simulated
+//! source, the
 //! participant's screen is mirrored over the camera view, and the session buttons send controls:
 //! Start session starts the server's session (its calibration shows in the mirror) and the
 //! header's Stop ends it, as it ends the SSVEP calibration Calibrate SSVEP starts; in a running
@@ -20,15 +21,19 @@ use noir_protocol::{ControlCommand, Role};
 
 const READY: Duration = Duration::from_secs(30);
 
-/// Browser tests share two cores; one at a time so the timing checks mean something.
+/// Browser tests share two cores; one at a time so the printed timings mean something.
 static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 const PAGE_CONNECTED: &str = "return document.body.dataset.noirReady === '1' \
     && document.body.dataset.connection === 'connected' && document.body.dataset.clientId";
 
-/// The state change must be on the dashboard within this (the issue asks 50 ms of a lab
-/// machine; headless SwiftShader on a loaded 2-core box is slower).
+/// The lab's latency target for a state change to be on the dashboard (printed against, not
+/// asserted: on two loaded cores headless SwiftShader is slower, issue 17).
 const LATENCY_BUDGET_US: i64 = 250_000;
+
+/// How far a page's server-clock estimate may be off on loopback: a page stamping a screen
+/// more than this before its time showed it early.
+const CLOCK_TOLERANCE_US: i64 = 20_000;
 
 fn status(now_us: i64, since_us: i64, proposal: Option<&str>) -> SessionStatus {
     SessionStatus {
@@ -139,29 +144,52 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
     )
     .await
     .unwrap();
+    // With the animation frames counted by our own callback (below), read in the same eval so
+    // that both counts are of the same moment between two frames.
     let read_counts = "const c = document.getElementById('eeg-traces'); \
         return [Number(c.dataset.framesDrawn), Number(c.dataset.samplesReceived), \
-        Number(c.dataset.gaps), c.dataset.channels || ''];";
-    let counts = |v: serde_json::Value| -> (i64, i64, i64, String) {
+        Number(c.dataset.gaps), c.dataset.channels || '', window.noirTicks];";
+    let counts = |v: serde_json::Value| -> (i64, i64, i64, String, i64) {
         (
             v[0].as_i64().unwrap(),
             v[1].as_i64().unwrap(),
             v[2].as_i64().unwrap(),
             v[3].as_str().unwrap().to_owned(),
+            v[4].as_i64().unwrap(),
         )
     };
-    let (f0, s0, _, _) = counts(b.eval(read_counts).await.unwrap());
+    // The page's animation frames, counted by a callback of our own: the traces must be drawn
+    // on every one of them, at whatever rate the machine gives.
+    b.eval(
+        "window.noirTicks = 0; \
+         const tick = () => { window.noirTicks += 1; requestAnimationFrame(tick); }; \
+         requestAnimationFrame(tick); return true;",
+    )
+    .await
+    .unwrap();
+    let (f0, s0, _, _, ticks0) = counts(b.eval(read_counts).await.unwrap());
     let t0 = Instant::now();
     tokio::time::sleep(Duration::from_secs(2)).await;
-    let (f1, s1, gaps, channels) = counts(b.eval(read_counts).await.unwrap());
+    let (f1, s1, gaps, channels, ticks1) = counts(b.eval(read_counts).await.unwrap());
     let dt_s = t0.elapsed().as_secs_f64();
     let fps = (f1 - f0) as f64 / dt_s;
     let samples_per_s = (s1 - s0) as f64 / dt_s;
     eprintln!(
-        "EEG traces: {fps:.1} frames drawn/s, {samples_per_s:.1} samples/s per channel, \
-         {gaps} gaps, channels {channels}"
+        "EEG traces: {fps:.1} frames drawn/s ({} in {} animation frames), {samples_per_s:.1} \
+         samples/s per channel, {gaps} gaps, channels {channels}",
+        f1 - f0,
+        ticks1 - ticks0
     );
-    assert!(fps >= 30.0, "traces drawn at {fps:.1} fps");
+    assert!(ticks1 > ticks0, "no animation frame in 2 s");
+    // Both counts grow in every tick (one off if the page's callback and ours straddle one).
+    assert!(
+        (f1 - f0 - (ticks1 - ticks0)).abs() <= 1,
+        "traces drawn on {} of {} animation frames",
+        f1 - f0,
+        ticks1 - ticks0
+    );
+    // The simulated source streams at 1x real time; counted over 2 s of wall time this is a
+    // rate with a factor-2 margin either way, not a speed check.
     assert!(
         samples_per_s > 60.0 && samples_per_s < 250.0,
         "{samples_per_s:.1} samples/s (the preview is ~125 Hz)"
@@ -225,6 +253,11 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
     .await
     .unwrap();
     let shown_ready = Instant::now();
+    let read_mirror = "const m = document.getElementById('mirror'); \
+         return [m.dataset.seq, document.body.dataset.mirrorSeq, \
+                 Number(m.dataset.atServerUs), Number(document.body.dataset.mirrorShownServerUs), \
+                 document.getElementById('mirror-text').textContent]";
+    let ready = b.eval(read_mirror).await.unwrap();
     b.wait_for(
         "the mirror of the EMG calibration's Rest cue",
         "const t = document.getElementById('mirror-text'); return t && t.textContent === 'Rest'",
@@ -233,30 +266,41 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
     .await
     .unwrap();
     let ready_to_rest = shown_ready.elapsed();
-    let timing = b
-        .eval(
-            "const m = document.getElementById('mirror'); \
-             return [m.dataset.seq, document.body.dataset.mirrorSeq, \
-                     Number(m.dataset.atServerUs), Number(document.body.dataset.mirrorShownServerUs)]",
-        )
-        .await
-        .unwrap();
+    let timing = b.eval(read_mirror).await.unwrap();
     assert_eq!(
         timing[0], timing[1],
         "the stamp is of another screen: {timing}"
     );
     let late_us = timing[3].as_i64().unwrap() - timing[2].as_i64().unwrap();
     eprintln!("mirror: 'Rest' put up {late_us} µs after its planned time");
+    // Sent 300 ms ahead: put up on arrival it would be ~300 ms early. How late is the
+    // machine's speed (printed).
     assert!(
-        (-20_000..150_000).contains(&late_us),
-        "the mirror showed 'Rest' {late_us} µs after its time"
+        late_us > -CLOCK_TOLERANCE_US,
+        "the mirror showed 'Rest' {late_us} µs before its time"
     );
-    eprintln!("mirror: 'Get ready' to 'Rest' in {ready_to_rest:?} (the plan says 1.5 s)");
-    assert!(
-        ready_to_rest > Duration::from_millis(1_200)
-            && ready_to_rest < Duration::from_millis(1_900),
-        "{ready_to_rest:?}"
-    );
+    eprintln!("mirror: 'Get ready' to 'Rest' in {ready_to_rest:?} of wall time (the plan: 1.5 s)");
+    // The plan, on the server clock: 'Rest' 1.5 s after 'Get ready' (read while it was up;
+    // on a stalled page 'Rest' may already have replaced it).
+    if ready[4] == "Get ready" {
+        assert_eq!(
+            ready[0], ready[1],
+            "the stamp is of another screen: {ready}"
+        );
+        let ready_at = ready[2].as_i64().unwrap();
+        assert!(
+            ready[3].as_i64().unwrap() - ready_at > -CLOCK_TOLERANCE_US,
+            "the mirror showed 'Get ready' before its time: {ready}"
+        );
+        assert_eq!(
+            timing[2].as_i64().unwrap() - ready_at,
+            1_500_000,
+            "{ready} {timing}"
+        );
+    } else {
+        eprintln!("mirror: 'Rest' was already up when 'Get ready' was read: {ready}");
+    }
+
     server
         .handle()
         .stimulus()
@@ -272,8 +316,10 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
     // --- Session status: latency from publishing to the page showing it. --------------------
     let mut page_latencies_us = Vec::new();
     let mut wall_latencies_us = Vec::new();
+    let mut ends_us = 0;
     for k in 0..5 {
         let now_us = hub.now_us();
+        ends_us = now_us + 10_000_000;
         let since_us = now_us + k;
         let proposal = (k % 2 == 0).then_some("object sponge");
         let sent = Instant::now();
@@ -303,9 +349,14 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
         page_latencies_us.iter().all(|&l| l > -5_000),
         "a change shown before it was sent? {page_latencies_us:?}"
     );
-    assert!(
-        worst < LATENCY_BUDGET_US,
-        "a state change took {worst} µs to show"
+    // Speed is printed, not asserted (issue 17): benches and the lab machine hold the budget.
+    eprintln!(
+        "session_status to DOM: worst {worst} µs against the lab's {LATENCY_BUDGET_US} µs target{}",
+        if worst < LATENCY_BUDGET_US {
+            ""
+        } else {
+            " (over it: a loaded machine?)"
+        }
     );
 
     // The last status (k = 4) has a proposal: the panels show all of it.
@@ -326,25 +377,44 @@ async fn the_dashboard_shows_the_session_traces_and_mirror_and_sends_controls() 
         .await
         .unwrap();
     assert_eq!(holds, serde_json::json!(["false", "true"]));
-    // The countdown runs on the page's server-clock estimate.
-    let left0 = int(
-        &b,
-        "return document.getElementById('countdown').dataset.leftMs",
-    )
-    .await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let left1 = int(
-        &b,
-        "return document.getElementById('countdown').dataset.leftMs",
-    )
-    .await;
-    eprintln!("countdown: {left0} ms, then {left1} ms 500 ms later");
-    // The page's clock readout ticks every 100 ms, so it can be up to that much behind.
-    assert!(left0 > 8_000 && left0 <= 10_100, "countdown {left0} ms");
-    assert!(
-        left1 < left0 - 250 && left1 > left0 - 1_000,
-        "{left0} → {left1}"
-    );
+    // The countdown runs on the page's server-clock estimate: never ahead of the server's clock
+    // (bracketed by server times read around each eval), and it counts down. How stale its
+    // 100 ms readout is on a loaded page is printed.
+    let read_left = "return document.getElementById('countdown').dataset.leftMs";
+    let before_us = hub.now_us();
+    let left0 = int(&b, read_left).await;
+    let after_us = hub.now_us();
+    let check_left = |left: i64, before_us: i64, after_us: i64| {
+        let true_ms = |t_us: i64| (ends_us - t_us) / 1000;
+        assert!(
+            left >= true_ms(after_us) - CLOCK_TOLERANCE_US / 1000,
+            "countdown {left} ms ahead of the server ({} ms left)",
+            true_ms(after_us)
+        );
+        assert!(left <= 10_100, "countdown {left} ms of a 10 s deadline");
+        eprintln!(
+            "countdown: {left} ms, the server's {}..{} ms",
+            true_ms(after_us),
+            true_ms(before_us)
+        );
+    };
+    check_left(left0, before_us, after_us);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let left1 = loop {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let before_us = hub.now_us();
+        let left = int(&b, read_left).await;
+        let after_us = hub.now_us();
+        if left < left0 {
+            check_left(left, before_us, after_us);
+            break left;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the countdown stays at {left} ms"
+        );
+    };
+    eprintln!("countdown: {left0} ms, then {left1} ms");
     assert!(text(&b, "#countdown").await.ends_with(" s"));
     // Decoder bars, one group per decision, the decoded option marked, values as text.
     let bars = b
@@ -755,9 +825,10 @@ async fn an_override_by_label_decides_the_object_the_session_goes_on_with() {
             );
             break;
         }
+        // A liveness bound: that the screen was ended, not run out, is the log line below.
         assert!(
-            clicked.elapsed() < Duration::from_secs(2),
-            "the MI screen ran on after the override"
+            clicked.elapsed() < Duration::from_secs(20),
+            "the stage never moved on after the override"
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }

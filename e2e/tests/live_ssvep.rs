@@ -118,8 +118,9 @@ async fn the_simulated_eeg_follows_the_flicker_the_page_presented() {
         assert!((played.targets[1].freq_hz - 10.0).abs() < 1e-9);
         let start_us = played.onset_us + (OFFSET_S * 1e6) as i64;
         let end_us = start_us + (WINDOW_S * 1e6) as i64;
-        // The ring fills at real time (plus the simulator's wait for the frame log).
-        let deadline = Instant::now() + Duration::from_secs(5);
+        // The ring fills at real time (plus the simulator's wait for the frame log); a liveness
+        // bound, as a loaded machine delays the frame log.
+        let deadline = Instant::now() + Duration::from_secs(30);
         while live
             .eeg()
             .span_us()
