@@ -75,6 +75,7 @@ struct PageLog {
     t_raf_ms: Vec<f64>,
     t_present_ms: Vec<f64>,
     refresh_index: Vec<u64>,
+    period_us: Vec<f64>,
     intensities: Vec<Vec<f64>>,
 }
 
@@ -151,13 +152,18 @@ fn check_pattern(mode: &str, probe: &Probe, log: &PageLog, report: &PageReport) 
     assert!(n_log > 1, "{mode}: no frames logged");
     assert_eq!(log.refresh_index.len(), n_log);
     assert_eq!(log.t_present_ms.len(), n_log);
-    let refresh_hz = report.refresh_hz.expect("the page measured its refresh");
+    assert_eq!(log.period_us.len(), n_log);
     let n_refreshes = log.refresh_index[n_log - 1] + 1;
+    let (p_lo, p_hi) = log
+        .period_us
+        .iter()
+        .fold((f64::INFINITY, 0f64), |(lo, hi), &p| (lo.min(p), hi.max(p)));
     eprintln!(
-        "{mode}: presented {n_log} of {n_refreshes} refreshes ({:.1} fps at {refresh_hz:.2} Hz)",
+        "{mode}: presented {n_log} of {n_refreshes} refreshes ({:.1} fps), counted with a \
+         period of {p_lo:.1}..{p_hi:.1} µs",
         n_log as f64 * 1e3 / (log.t_raf_ms[n_log - 1] - log.t_raf_ms[0])
     );
-    check_wave(mode, log, refresh_hz);
+    check_wave(mode, log);
 
     // The probe's view only: spectral peak of each quadrant's red channel over the pattern.
     let t_end = log.t_raf_ms[n_log - 1];
@@ -246,9 +252,10 @@ fn check_pattern(mode: &str, probe: &Probe, log: &PageLog, report: &PageReport) 
 
 /// The page's log frame by frame, at whatever frame rate it ran: frames in order, each refresh
 /// at most once, and each target's intensity the wave's value on that frame: square, on while
-/// the refresh index is in the first half of a cycle of `refresh / f` frames; sine, at the
+/// the refresh index is in the first half of a cycle of `refresh / f` frames (at the refresh
+/// the page counted with: its start-up default until it has measured one); sine, at the
 /// frame's presentation time since the first frame.
-fn check_wave(mode: &str, log: &PageLog, refresh_hz: f64) {
+fn check_wave(mode: &str, log: &PageLog) {
     assert_eq!(
         log.refresh_index[0], 0,
         "{mode}: the pattern starts at refresh 0"
@@ -267,7 +274,7 @@ fn check_wave(mode: &str, log: &PageLog, refresh_hz: f64) {
         for (q, &f) in NOIR_HZ.iter().enumerate() {
             let want = match mode {
                 "square" => {
-                    let n = (refresh_hz / f).round();
+                    let n = (1e6 / (log.period_us[k] * f)).round();
                     let pos = (log.refresh_index[k] as f64).rem_euclid(n);
                     if pos < n / 2.0 - 1e-9 { 1.0 } else { 0.0 }
                 }
@@ -557,30 +564,36 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
     .await
     .unwrap();
 
-    // Flicker on the scene's 4 masks. The server measures the page's refresh first; a page
-    // starved of frames while it measures (two loaded cores) reads an irregular rate, and a
-    // square flicker is rightly refused then: asked again, up to 5 times, each refusal printed.
+    // Flicker on the scene's 4 masks, square. The server measures the page's refresh first; a
+    // page starved of frames while it measures (two loaded cores, more than half its frames
+    // dropped) reads a rate that is not its display's, and a square flicker is rightly refused:
+    // asked 3 times, then in sine mode, which any refresh can show. Refusals are printed.
     let mut n_refused = 0;
-    loop {
+    let mode = loop {
+        let mode = if n_refused < 3 {
+            FlickerMode::Square
+        } else {
+            FlickerMode::Sine
+        };
         let last_run = stimulus.with_log(|log| log.runs.iter().map(|r| r.run_id).max());
         control(
             &mut exp,
             ControlCommand::StartFlicker {
                 freqs_hz: NOIR_HZ.to_vec(),
-                mode: FlickerMode::Square,
+                mode,
                 duration_s: 4.0,
             },
         )
         .await;
         let refused = started_or_refused(&stimulus, last_run).await;
-        let Some(reason) = refused else { break };
+        let Some(reason) = refused else { break mode };
         n_refused += 1;
-        eprintln!("flicker refused ({n_refused}): {reason}");
+        eprintln!("{mode:?} flicker refused ({n_refused}): {reason}");
         assert!(
-            n_refused < 5 && reason.contains("refreshes at"),
+            mode == FlickerMode::Square && reason.contains("refreshes at"),
             "flicker refused: {reason}"
         );
-    }
+    };
     b.wait_for(
         "flicker on screen",
         "return document.body.dataset.screen === 'flicker'",
@@ -598,11 +611,16 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
     let flicker = run.flicker.expect("an accepted flicker");
     let presented: Vec<f64> = flicker.planned.iter().map(|p| p.presented_hz).collect();
     let refresh_hz = flicker.refresh_hz[0].1;
-    eprintln!("flicker planned at {refresh_hz:.3} Hz refresh: {presented:?} Hz");
-    assert!(
-        (presented[2] - refresh_hz / 7.0).abs() < 1e-6,
-        "8.57 Hz is 7 frames a cycle: {presented:?}"
-    );
+    eprintln!("{mode:?} flicker planned at {refresh_hz:.3} Hz refresh: {presented:?} Hz");
+    assert_eq!(flicker.mode, mode);
+    if mode == FlickerMode::Square {
+        assert!(
+            (presented[2] - refresh_hz / 7.0).abs() < 1e-6,
+            "8.57 Hz is 7 frames a cycle: {presented:?}"
+        );
+    } else {
+        assert_eq!(presented, NOIR_HZ, "sine shows what was asked");
+    }
     let period_us = 1e6 / refresh_hz;
     let frames = frames_through(&stimulus, flicker.seq, true, Duration::from_secs(20)).await;
     let first = frames
@@ -624,7 +642,9 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
     );
     assert_eq!(counts.n_frames, flick.len() as u64, "{counts:?}");
     // Every frame of the flicker: presented in order, each carrying every target's square wave
-    // at its refresh index (dropped refreshes counted, so the phase holds across them).
+    // at its refresh index (dropped refreshes counted, so the phase holds across them), or its
+    // sine at its presentation time since the first frame.
+    let t0_us = flick[0].frame.t_present_server_us;
     let mut k = 0u64;
     for (i, f) in flick.iter().enumerate() {
         if i > 0 {
@@ -639,14 +659,24 @@ async fn participant_shows_warning_flicker_cues_on_time_and_the_cursor() {
         }
         assert_eq!(f.frame.intensities.len(), 4, "frame {i}: 4 intensities");
         for (t, p) in flicker.targets.iter().zip(&flicker.planned) {
-            let n = (refresh_hz / p.presented_hz).round();
-            let offset = t.phase_rad / std::f64::consts::TAU * n;
-            let on = ((k as f64 + offset) / n).rem_euclid(1.0) < 0.5 - 1e-9;
-            let got = f.frame.intensities[t.object_index as usize];
-            assert_eq!(
-                f64::from(got),
-                if on { 1.0 } else { 0.0 },
-                "refresh {k} of the flicker: target {} ({} Hz)",
+            let (want, tolerance) = if mode == FlickerMode::Square {
+                let n = (refresh_hz / p.presented_hz).round();
+                let offset = t.phase_rad / std::f64::consts::TAU * n;
+                let on = ((k as f64 + offset) / n).rem_euclid(1.0) < 0.5 - 1e-9;
+                (if on { 1.0 } else { 0.0 }, 0.0)
+            } else {
+                // On server-clock times, which the clock estimate may move by up to
+                // CLOCK_TOLERANCE_US between frames: the sine's largest change over that.
+                let t_s = (f.frame.t_present_server_us - t0_us) as f64 * 1e-6;
+                let phase = std::f64::consts::TAU * p.presented_hz * t_s + t.phase_rad;
+                let slack =
+                    std::f64::consts::PI * p.presented_hz * CLOCK_TOLERANCE_US as f64 * 1e-6;
+                (0.5 * (1.0 + phase.sin()), slack + 1e-3)
+            };
+            let got = f64::from(f.frame.intensities[t.object_index as usize]);
+            assert!(
+                (got - want).abs() <= tolerance,
+                "refresh {k} of the flicker: target {} ({} Hz) at {got}, want {want}",
                 t.object_index,
                 p.presented_hz
             );

@@ -363,7 +363,7 @@ impl Stage {
                 }
                 if let Some(run) = self.pattern.borrow_mut().as_mut() {
                     let k = presenter.flicker_refresh().unwrap_or(0);
-                    run.after_frame(t_us, t_present_us, k, scene.intensities);
+                    run.after_frame(t_us, t_present_us, (k, period_us), scene.intensities);
                 }
                 self.measure_refresh(t_us);
                 let n_rendered = index + 1;

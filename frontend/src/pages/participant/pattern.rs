@@ -23,6 +23,8 @@ struct PatternFrame {
     t_present_us: i64,
     /// Refreshes since the pattern's first frame (the presenter's flicker clock).
     refresh_index: u64,
+    /// The refresh period the presenter counted refreshes and square cycles with.
+    period_us: f64,
     intensities: [f32; 4],
 }
 
@@ -34,6 +36,8 @@ struct PatternLog<'a> {
     t_present_ms: Vec<f64>,
     /// Refreshes since the first frame: a dropped frame skips an index.
     refresh_index: Vec<u64>,
+    /// The refresh period (µs) the presenter used on each frame (the page's measurement).
+    period_us: Vec<f64>,
     /// Per frame, the intensity of each target.
     intensities: Vec<&'a [f32]>,
 }
@@ -115,12 +119,13 @@ impl PatternRun {
         self.publish(&report);
     }
 
-    /// After a frame was drawn with these intensities, `refresh_index` refreshes into the flicker.
+    /// After a frame was drawn with these intensities, `refresh_index` refreshes of `period_us`
+    /// into the flicker.
     pub fn after_frame(
         &mut self,
         t_raf_us: i64,
         t_present_us: i64,
-        refresh_index: u64,
+        (refresh_index, period_us): (u64, f64),
         intensities: &[f32],
     ) {
         if self.done || intensities.is_empty() || self.frames.len() >= MAX_FRAMES {
@@ -135,6 +140,7 @@ impl PatternRun {
             t_raf_us,
             t_present_us,
             refresh_index,
+            period_us,
             intensities: levels,
         });
     }
@@ -193,6 +199,7 @@ impl PatternRun {
                 .map(|f| f.t_present_us as f64 / 1e3)
                 .collect(),
             refresh_index: self.frames.iter().map(|f| f.refresh_index).collect(),
+            period_us: self.frames.iter().map(|f| f.period_us).collect(),
             intensities: self.frames.iter().map(|f| &f.intensities[..n]).collect(),
         };
         match (serde_json::to_string(&log), serde_json::to_string(report)) {
