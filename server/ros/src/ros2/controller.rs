@@ -180,7 +180,7 @@ pub fn spawn_ros2_controller(
         reports: out_rx,
         goals: VecDeque::new(),
         robot: config.robot,
-        node,
+        _node: node,
         _context: context,
     };
     let q = quit.clone();
@@ -215,7 +215,9 @@ struct Wire {
     reports: async_mpsc::UnboundedReceiver<Outgoing>,
     goals: VecDeque<Goal>,
     robot: RobotKind,
-    node: Node,
+    // Kept alive with the entities above. No spinner: RustDDS discovers on its own threads, and
+    // the spinner only feeds ROS graph events, which this controller does not read.
+    _node: Node,
     _context: Context,
 }
 
@@ -238,9 +240,6 @@ fn cancel_target(r: &ros2_client::action_msgs::CancelGoalRequest) -> Option<Goal
 
 impl Wire {
     fn run(mut self, quit: &AtomicBool) {
-        // The node's discovery runs without a spinner here; ros2-client's entities work
-        // without one (it only feeds graph events, which this node does not use).
-        let _ = &self.node;
         while !quit.load(Ordering::Relaxed) {
             let mut busy = false;
             while let Ok(Some(_)) = self.heartbeat.take() {
