@@ -23,14 +23,13 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use noir_e2e::{TEST_TOKEN, init_test_logging, workspace_root};
-use noir_robot::backend::{RobotBackend, RobotState, SkillStatus};
-use noir_robot::skills::{RobotKind, SkillCommand, SkillSchema};
-use noir_robot::{FrankaSim, SkillError, goals};
+use noir_robot::backend::RobotBackend;
+use noir_robot::{FrankaSim, goals};
 use noir_server::Config;
 use noir_server::config::{CursorMode, RobotBackendKind};
 use noir_server::recording::xdf::{XdfFile, XdfValues, read_xdf};
 use noir_server::session::demo::{DemoOptions, DemoParticipant, run_demo};
-use noir_server::session::stand_in::{self, StandIn};
+use noir_server::session::stand_in::{self, SharedSim, StandIn};
 use noir_server::tasks::tasks_check;
 
 /// A fresh scratch folder for the `name` session, once logging is on; `None` (having said
@@ -307,37 +306,6 @@ fn replay_config(
     s.mi2_calibration_blocks = 2;
     s.mi2_calibration_trials_per_class = 8;
     config
-}
-
-/// The lab's robot of the ROS session: a simulator the test can still read once the
-/// controller node runs it.
-struct SharedSim(Arc<Mutex<FrankaSim>>);
-
-impl SharedSim {
-    fn sim(&self) -> std::sync::MutexGuard<'_, FrankaSim> {
-        self.0.lock().unwrap()
-    }
-}
-
-impl RobotBackend for SharedSim {
-    fn robot(&self) -> RobotKind {
-        self.sim().robot()
-    }
-    fn skill_schemas(&self) -> Vec<SkillSchema> {
-        self.sim().skill_schemas()
-    }
-    fn start_skill(&mut self, command: &SkillCommand) -> Result<(), SkillError> {
-        self.sim().start_skill(command)
-    }
-    fn advance(&mut self, duration_s: f64) -> SkillStatus {
-        self.sim().advance(duration_s)
-    }
-    fn interrupt(&mut self) {
-        self.sim().interrupt();
-    }
-    fn state(&self) -> RobotState {
-        self.sim().state()
-    }
 }
 
 /// A roscore and the reference controller node running `task`'s scene on a simulator in real

@@ -17,17 +17,10 @@ use noir_ros::ros2::open_node;
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::Command;
 
+mod common;
+
 fn python(test: &str) -> Option<PathBuf> {
-    let py = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../build/ros-venv/bin/python");
-    let ok = std::process::Command::new(&py)
-        .args(["-c", "import cyclonedds.domain"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        noir_testkit::skip(test, "build/ros-venv has no cyclonedds (run scripts/setup)");
-        return None;
-    }
-    Some(py)
+    common::cyclonedds_python(test)
 }
 
 fn peer() -> PathBuf {

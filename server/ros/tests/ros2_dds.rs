@@ -18,18 +18,10 @@ use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 use tokio::sync::mpsc;
 
+mod common;
+
 fn python(test: &str) -> Option<PathBuf> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let py = root.join("build/ros-venv/bin/python");
-    let ok = std::process::Command::new(&py)
-        .args(["-c", "import cyclonedds.domain"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        noir_testkit::skip(test, "build/ros-venv has no cyclonedds (run scripts/setup)");
-        return None;
-    }
-    Some(py)
+    common::cyclonedds_python(test)
 }
 
 /// The peer and the events it prints.

@@ -17,6 +17,8 @@ use noir_ros::controller::Pacing;
 use noir_ros::ros2::controller::spawn_ros2_controller;
 use noir_ros::{RosBackend, RosConfig, Transport};
 
+mod common;
+
 fn config() -> RosConfig {
     RosConfig {
         transport: Transport::Ros2,
@@ -169,15 +171,9 @@ async fn an_independent_ros2_client_drives_the_controller() {
         return;
     }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let py = root.join("../../build/ros-venv/bin/python");
-    if !std::process::Command::new(&py)
-        .args(["-c", "import cyclonedds.domain"])
-        .status()
-        .is_ok_and(|s| s.success())
-    {
-        noir_testkit::skip(NAME, "build/ros-venv has no cyclonedds (run scripts/setup)");
+    let Some(py) = common::cyclonedds_python(NAME) else {
         return;
-    }
+    };
     let _controller = spawn_ros2_controller(
         Box::new(FrankaSim::new(&scene()).unwrap()),
         &config(),

@@ -203,8 +203,10 @@ pub fn start_ros2_with_camera(task: &Task, ros: &RosConfig) -> Result<StandIn, S
     }
 }
 
-/// A simulator shared by the controller's robot thread and the camera thread.
-struct SharedSim<R>(Arc<Mutex<R>>);
+/// A simulator shared by the controller's robot thread and whoever else reads it (the camera
+/// thread; a test checking the robot's own goal).
+#[derive(Debug)]
+pub struct SharedSim<R>(pub Arc<Mutex<R>>);
 
 impl<R> SharedSim<R> {
     fn lock(&self) -> std::sync::MutexGuard<'_, R> {

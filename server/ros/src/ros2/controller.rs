@@ -28,10 +28,10 @@ use ros2_client::service::RmwRequestId;
 use ros2_client::{ActionTypeName, Context, Node, Publisher, QosProfile, Subscription};
 use tokio::sync::mpsc as async_mpsc;
 
-use crate::config::{RosConfig, ServiceMapping};
+use crate::config::RosConfig;
 use crate::controller::{Deadman, Event, FIRST_HEARTBEAT_WAIT, Outgoing, Pacing, run_robot};
 use crate::error::RosError;
-use crate::ros2::link::{open_node, ros2_name};
+use crate::ros2::link::{open_node, ros2_name, service_mapping, service_qos};
 use crate::ros2::msgs::{
     self, Header, JointState, OUTCOME_ABORTED, OUTCOME_DONE, OUTCOME_INTERRUPTED, SkillFeedback,
     SkillGoal, SkillResult, type_name,
@@ -100,9 +100,7 @@ pub fn spawn_ros2_controller(
         topic: topic.to_owned(),
         message: e.to_string(),
     };
-    let service_qos = QosProfile::publisher_default()
-        .durability(Durability::Volatile)
-        .history(History::KeepLast { depth: 10 });
+    let service_qos = service_qos();
     let qos = ActionServerQosPolicies {
         goal_service: service_qos.clone(),
         result_service: service_qos.clone(),
@@ -113,10 +111,7 @@ pub fn spawn_ros2_controller(
             .durability(Durability::TransientLocal)
             .history(History::KeepLast { depth: 1 }),
     };
-    let mapping = match config.ros2.service_mapping {
-        ServiceMapping::Cyclone => ros2_client::ServiceMapping::Cyclone,
-        ServiceMapping::Enhanced => ros2_client::ServiceMapping::Enhanced,
-    };
+    let mapping = service_mapping(config.ros2.service_mapping);
     let server = node
         .create_action_server::<SkillGoal, SkillResult, SkillFeedback>(
             mapping,

@@ -29,8 +29,16 @@ use crate::wire::{ControllerState, GoalMessage, StatusMessage};
 
 type SkillClient = ActionClient<SkillGoal, SkillResult, SkillFeedback>;
 
+/// The ros2-client layout for the configured RMW.
+pub(crate) fn service_mapping(m: ServiceMapping) -> ros2_client::ServiceMapping {
+    match m {
+        ServiceMapping::Cyclone => ros2_client::ServiceMapping::Cyclone,
+        ServiceMapping::Enhanced => ros2_client::ServiceMapping::Enhanced,
+    }
+}
+
 /// The ROS 2 QoS of service calls and feedback (rmw's defaults): reliable, volatile, last 10.
-const fn service_qos() -> QosProfile {
+pub(crate) const fn service_qos() -> QosProfile {
     QosProfile::publisher_default()
         .durability(Durability::Volatile)
         .history(History::KeepLast { depth: 10 })
@@ -133,10 +141,7 @@ impl Ros2Link {
     ) -> Result<Ros2Link, RosError> {
         let (context, mut node, domain) = open_node(config)?;
         let uri = format!("ros2 domain {domain}");
-        let mapping = match config.ros2.service_mapping {
-            ServiceMapping::Cyclone => ros2_client::ServiceMapping::Cyclone,
-            ServiceMapping::Enhanced => ros2_client::ServiceMapping::Enhanced,
-        };
+        let mapping = service_mapping(config.ros2.service_mapping);
         let qos = ActionClientQosPolicies {
             goal_service: service_qos(),
             result_service: service_qos(),

@@ -1,4 +1,5 @@
-//! Shared by the ROS 1 tests: a real roscore (noir_ros::roscore) and the ROS tools beside it.
+//! Shared by the ROS tests: a real roscore (noir_ros::roscore) and the ROS tools beside it, and
+//! the Python with Cyclone DDS that plays the ROS 2 peers.
 
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)] // test code; not every test uses all
 
@@ -41,4 +42,20 @@ pub fn ros_installed(test: &str) -> bool {
         "roscore not found (scripts/setup installs Debian's ros-core)",
     );
     false
+}
+
+/// build/ros-venv's Python when it has Cyclone DDS (the ROS 2 tests' independent peer);
+/// a skip naming scripts/setup when not.
+pub fn cyclonedds_python(test: &str) -> Option<std::path::PathBuf> {
+    let py = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../build/ros-venv/bin/python");
+    let ok = Command::new(&py)
+        .args(["-c", "import cyclonedds.domain"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        noir_testkit::skip(test, "build/ros-venv has no cyclonedds (run scripts/setup)");
+        return None;
+    }
+    Some(py)
 }
